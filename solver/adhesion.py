@@ -1,0 +1,136 @@
+"""Wheel–rail adhesion: the true law μ = ψ(v)·γ(vs) per rail condition and its convex surrogates.
+
+Creep curve (paper eq. 6): γ(vs) = Cc e^(−Ca vs) − Cd e^(−Cb vs) for vs ≥ 0, odd in vs.
+Speed decay (paper eq. 8): ψ(v) = (C1 + C2/(C3 + v_kmh)) / (C1 + C2/C3), so ψ(0) = 1.
+Rail modes follow the SFERA / EN 15595 categories with Cc = Cd = s (MODEL.md §4).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cache
+
+import numpy as np
+
+from schemas.line import RailCondition
+
+PSI_C1, PSI_C2, PSI_C3 = 0.0624, 45.6, 260.0
+"""Chinese EMU adhesion–speed law, v in km/h."""
+_PSI_NORM = PSI_C1 + PSI_C2 / PSI_C3
+
+CREEP_CA, CREEP_CB = 0.54, 1.2
+"""Creep curve decay rates (s/m), shared by all modes."""
+
+CONDITION_SCALE: dict[RailCondition, float] = {
+    RailCondition.dry: 1.0,
+    RailCondition.dry_medium: 0.75,
+    RailCondition.dry_low: 0.55,
+    RailCondition.low_adhesion: 0.3,
+    RailCondition.very_low_adhesion: 0.18,
+    RailCondition.extremely_low_adhesion: 0.1,
+}
+"""Cc = Cd = s per category."""
+
+
+@dataclass(frozen=True)
+class CreepCurve:
+    """γ(vs) = Cc e^(−Ca|vs|) − Cd e^(−Cb|vs|), odd in vs (vs in m/s)."""
+
+    ca: float
+    cb: float
+    cc: float
+    cd: float
+
+    @property
+    def peak_creep_mps(self) -> float:
+        """vs* where γ peaks: the edge of the stable region (m/s)."""
+        return float(np.log(self.cb * self.cd / (self.ca * self.cc)) / (self.cb - self.ca))
+
+    @property
+    def peak(self) -> float:
+        """γ at its peak (dimensionless)."""
+        return float(self.gamma(self.peak_creep_mps))
+
+    @property
+    def slope_at_zero(self) -> float:
+        """dγ/dvs at vs = 0 (s/m)."""
+        return self.cb * self.cd - self.ca * self.cc
+
+    def gamma(self, vs_mps: np.ndarray | float) -> np.ndarray:
+        """Creep coefficient γ at creep speed vs (m/s)."""
+        vs = np.asarray(vs_mps, float)
+        a = np.abs(vs)
+        return np.sign(vs) * (self.cc * np.exp(-self.ca * a) - self.cd * np.exp(-self.cb * a))
+
+    def secant_slope(self, vs_mps: np.ndarray | float) -> np.ndarray:
+        """γ(vs)/vs, the slope of the chord from the origin (s/m); the tangent slope at vs = 0."""
+        vs = np.abs(np.asarray(vs_mps, float))
+        safe = np.maximum(vs, 1e-6)
+        return np.where(vs > 1e-6, self.gamma(safe) / safe, self.slope_at_zero)
+
+    def fit_slope(self, window_mps: float) -> float:
+        """Least-squares p0 of γ ≈ p0·vs over the window [0, window_mps] (s/m)."""
+        vs = np.linspace(0.0, window_mps, 201)
+        return float(np.dot(vs, self.gamma(vs)) / np.dot(vs, vs))
+
+    def inverse(self, gamma: np.ndarray | float) -> np.ndarray:
+        """Creep speed on the stable branch with γ(vs) = gamma (m/s); nan where |gamma| > peak."""
+        g = np.asarray(gamma, float)
+        target = np.abs(g)
+        lo = np.zeros_like(target)
+        hi = np.full_like(target, self.peak_creep_mps)
+        for _ in range(60):
+            mid = 0.5 * (lo + hi)
+            below = self.gamma(mid) < target
+            lo = np.where(below, mid, lo)
+            hi = np.where(below, hi, mid)
+        vs = 0.5 * (lo + hi)
+        return np.where(target <= self.peak * (1 + 1e-12), np.sign(g) * vs, np.nan)
+
+
+@cache
+def creep_curve(condition: RailCondition) -> CreepCurve:
+    """The creep curve of a rail condition."""
+    s = CONDITION_SCALE[condition]
+    return CreepCurve(ca=CREEP_CA, cb=CREEP_CB, cc=s, cd=s)
+
+
+def psi(v_mps: np.ndarray | float) -> np.ndarray:
+    """Speed decay ψ(v) of the adhesion coefficient, ψ(0) = 1 (v in m/s)."""
+    v_kmh = 3.6 * np.asarray(v_mps, float)
+    return (PSI_C1 + PSI_C2 / (PSI_C3 + v_kmh)) / _PSI_NORM
+
+
+def psi_tangent_in_b(v0_mps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Tangent of ψ(√b) in b at b0 = v0²: returns (q0, q1) with ψ ≈ q0 + q1·b.
+
+    ψ(√b) is convex in b, so the tangent is a lower bound everywhere: a conservative limit.
+    """
+    v0 = np.maximum(np.asarray(v0_mps, float), 1.0)
+    dpsi_dv = -3.6 * PSI_C2 / (PSI_C3 + 3.6 * v0) ** 2 / _PSI_NORM
+    q1 = dpsi_dv / (2 * v0)
+    q0 = psi(v0) - q1 * v0**2
+    return q0, q1
+
+
+def adhesion_coefficient_max(
+    v_mps: np.ndarray, conditions: tuple[RailCondition, ...]
+) -> np.ndarray:
+    """μ_max(v, mode) = ψ(v)·γ_peak per segment (true law, no safety factor)."""
+    peaks = np.array([creep_curve(c).peak for c in conditions])
+    return psi(v_mps) * peaks
+
+
+def creep_for_force(
+    force_n: np.ndarray,
+    v_mps: np.ndarray,
+    conditions: tuple[RailCondition, ...],
+    axle_weight_n: float,
+) -> np.ndarray:
+    """Creep speed (m/s) the true law needs to carry `force_n` at `v_mps` (no k); nan = slip."""
+    out = np.empty(len(force_n))
+    gamma = force_n / (axle_weight_n * psi(v_mps))
+    for cond in set(conditions):
+        mask = np.array([c == cond for c in conditions])
+        out[mask] = creep_curve(cond).inverse(gamma[mask])
+    return out

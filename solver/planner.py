@@ -1,0 +1,461 @@
+"""Request → plan: mesh → bounds → model → solve → checks → response (MODEL.md §1–5).
+
+The service and the CLI both call `plan` and `minimum_running_time`; nothing here knows HTTP.
+"""
+
+from __future__ import annotations
+
+import time
+import uuid
+from dataclasses import dataclass, field
+from importlib import metadata
+
+import numpy as np
+
+from schemas.plan import (
+    Accuracy,
+    AdhesionAccuracy,
+    ModeBounds,
+    ModelKind,
+    PlanRequest,
+    PlanResponse,
+    PlanStatus,
+    Timings,
+    WheelsetForm,
+)
+from solver.adhesion import creep_curve, psi, psi_tangent_in_b
+from solver.bounds import DEFAULT_CACHE, BoundsCache, ModeBox
+from solver.checks import run_checks, segment_energy_j
+from solver.errors import InfeasibleKind, ProgramInfeasible
+from solver.mesh import Mesh, build_mesh
+from solver.models import AdhesionSetup, Boundary, Built, Solution, build_problem
+from solver.profiles import advice_from_profile, build_profile
+from solver.solve import DEFAULT_TIME_LIMIT_S, Infeasible, solve
+from solver.train import G, TrainModel
+
+try:
+    SERVICE_VERSION = metadata.version("eetc-advisory")
+except metadata.PackageNotFoundError:  # running from a source tree
+    SERVICE_VERSION = "0.0.0"
+
+GUIDE_SEGMENT_M = 400.0
+"""Segment length of the cheap conventional pre-solve that places the ψ tangents and creep slopes."""
+MIN_LOSS_SPEED_MPS = 5.0
+"""Speed floor in the creep-loss weight f·vs/v, for robustness near standstill."""
+REFINE_TARGET_ERR = 0.01
+REFINE_MAX_SOLVES = 8
+WINDOW_SHRINK = 0.6
+
+
+@dataclass(frozen=True)
+class RunStart:
+    """Where a (re-)plan starts: line position, speed, elapsed time."""
+
+    position_m: float = 0.0
+    speed_mps: float | None = None
+    elapsed_s: float = 0.0
+
+
+@dataclass
+class PlanOutcome:
+    """The response plus what a later re-plan can start from."""
+
+    response: PlanResponse
+    mesh: Mesh
+    solution: Solution
+    windows: dict[str, list[float]] = field(default_factory=dict)
+
+
+@dataclass
+class _Clock:
+    build_s: float = 0.0
+    solve_s: float = 0.0
+    solves: int = 0
+
+    def run(self, built: Built, time_limit_s: float) -> Solution:
+        sol = solve(built, time_limit_s=time_limit_s)
+        self.build_s += built.build_s + sol.compile_s
+        self.solve_s += sol.solve_s
+        self.solves += 1
+        return sol
+
+
+def _boundary(request: PlanRequest, start: RunStart, running_time_s: float | None) -> Boundary:
+    v0 = request.timetable.start_speed_kmh / 3.6 if start.speed_mps is None else start.speed_mps
+    return Boundary(
+        start_speed_mps=v0,
+        end_speed_mps=request.timetable.end_speed_kmh / 3.6,
+        running_time_s=running_time_s,
+        start_time_s=start.elapsed_s,
+    )
+
+
+def _mesh(request: PlanRequest, train: TrainModel, start_m: float, coarse: bool = False) -> Mesh:
+    o = request.options
+    seg = max(o.segment_length_m, GUIDE_SEGMENT_M) if coarse else o.segment_length_m
+    segments = None
+    if o.segments and not coarse:
+        segments = o.segments
+    elif o.segments:
+        span = request.line.length_m - start_m
+        segments = max(2, min(o.segments, int(span / GUIDE_SEGMENT_M)))
+    return build_mesh(
+        request.line,
+        request.rail_conditions,
+        train.max_speed_mps,
+        segment_length_m=seg,
+        segments=segments,
+        start_m=start_m,
+    )
+
+
+def _build(mesh: Mesh, train: TrainModel, boundary: Boundary, setup: AdhesionSetup | None) -> Built:
+    t = time.perf_counter()
+    built = build_problem(mesh, train, boundary, setup)
+    built.build_s = time.perf_counter() - t
+    return built
+
+
+def _mode_boxes(
+    mesh: Mesh, train: TrainModel, k: float, cache: BoundsCache
+) -> dict[str, tuple[ModeBox, bool]]:
+    return {c.value: cache.get(train, c, k) for c in mesh.modes}
+
+
+def _adhesion_setup(
+    mesh: Mesh,
+    train: TrainModel,
+    boxes: dict[str, tuple[ModeBox, bool]],
+    request: PlanRequest,
+    guide_speed_mps: np.ndarray,
+    guide_force_n: np.ndarray,
+) -> AdhesionSetup:
+    """Per-segment McCormick data: mode boxes, ψ tangents at the guide speed, creep secants.
+
+    The ψ box of a segment is the tangent's own range over [0, limit²], so it never cuts off a
+    feasible speed; the creep slope is the true curve's secant at the creep the guide force needs.
+    """
+    o = request.options
+    k = o.safety_factor
+    box = [boxes[c.value][0] for c in mesh.conditions]
+    peak = np.array([b.gamma_peak for b in box])
+    peak_creep = np.array([b.peak_creep_mps for b in box])
+    q0, q1 = psi_tangent_in_b(guide_speed_mps)
+    psi_hat = psi(guide_speed_mps)
+    gamma_need = guide_force_n / (k * train.powered_mass_kg * G * psi_hat)
+    slope = np.empty(mesh.n)
+    for cond in set(mesh.conditions):
+        m = np.array([c == cond for c in mesh.conditions])
+        curve = creep_curve(cond)
+        vs = curve.inverse(gamma_need[m])
+        vs = np.where(np.isnan(vs), curve.peak_creep_mps, vs)
+        slope[m] = curve.secant_slope(vs)
+    slope = np.minimum(slope, peak / np.maximum(peak_creep, 1e-9) * 10)
+    return AdhesionSetup(
+        psi_lower=np.minimum(q0 + q1 * mesh.speed_limit_mps**2, q0),
+        psi_upper=np.minimum(q0, 1.0),
+        gamma_lower=np.array([b.gamma_lower for b in box]),
+        gamma_upper=np.array([b.gamma_upper for b in box]),
+        psi_q0=q0,
+        psi_q1=q1,
+        creep_slope=slope,
+        loss_weight=loss_weight(train, k, psi_hat, slope, guide_speed_mps),
+        gamma_peak=peak,
+        safety_factor=k,
+        wheelset=o.wheelset.value,
+        penalty_lambda=o.penalty_lambda,
+    )
+
+
+def loss_weight(
+    train: TrainModel, k: float, psi_hat: np.ndarray, slope: np.ndarray, speed_mps: np.ndarray
+) -> np.ndarray:
+    """Creep-loss weight k W g ψ̂ p0 / v: loss ≈ weight · D · vs² (J), MODEL.md §3."""
+    wg = train.powered_mass_kg * G
+    return k * wg * psi_hat * slope / np.maximum(speed_mps, MIN_LOSS_SPEED_MPS)
+
+
+def creep_loss_j(mesh: Mesh, setup: AdhesionSetup | None, sol: Solution) -> np.ndarray:
+    """The creep loss per segment the model charged (J)."""
+    if setup is None:
+        return np.zeros(mesh.n)
+    return setup.loss_weight * mesh.segment_m * sol.creep_model_mps**2
+
+
+def _guide(
+    request: PlanRequest,
+    train: TrainModel,
+    mesh: Mesh,
+    boundary: Boundary,
+    clock: _Clock,
+    time_limit_s: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Speed and force per fine segment from a coarse conventional solve (tangent points)."""
+    coarse = _mesh(request, train, mesh.nodes_m[0], coarse=True)
+    sol = clock.run(_build(coarse, train, boundary, None), time_limit_s)
+    mids = 0.5 * (mesh.nodes_m[:-1] + mesh.nodes_m[1:])
+    cmids = 0.5 * (coarse.nodes_m[:-1] + coarse.nodes_m[1:])
+    rms = np.sqrt(np.maximum((sol.b[:-1] + sol.b[1:]) / 2, 0))
+    speed = np.interp(mids, cmids, rms)
+    force = np.interp(mids, cmids, sol.adhesion_force_n)
+    return speed, force
+
+
+def _diagnose(
+    request: PlanRequest,
+    train: TrainModel,
+    mesh: Mesh,
+    boundary: Boundary,
+    setup: AdhesionSetup | None,
+    time_limit_s: float,
+) -> ProgramInfeasible:
+    """Say why no plan exists: the minimum running time, or what has none."""
+    min_time = Boundary(boundary.start_speed_mps, boundary.end_speed_mps, None)
+    try:
+        sol = solve(_build(mesh, train, min_time, setup), time_limit_s=time_limit_s)
+    except Infeasible:
+        pass
+    else:
+        t_min = float(np.ceil(sol.tau.sum() * 10) / 10)
+        asked = boundary.running_time_s or 0.0
+        return ProgramInfeasible(
+            f"running time {asked:.0f} s is below the minimum {t_min:.1f} s for this line and "
+            "train: ask for at least the minimum",
+            InfeasibleKind.running_time,
+            t_min,
+        )
+    from_rest = Boundary(0.0, boundary.end_speed_mps, None)
+    try:
+        solve(_build(mesh, train, from_rest, setup), time_limit_s=time_limit_s)
+    except Infeasible:
+        return ProgramInfeasible(
+            "the train cannot run this line with its traction (a gradient too steep to climb "
+            "or an end speed it cannot reach under the limits): no running time is long enough",
+            InfeasibleKind.traction,
+        )
+    return ProgramInfeasible(
+        f"the train cannot brake from its start speed {boundary.start_speed_mps * 3.6:.1f} km/h "
+        "to a lower speed limit ahead: no running time is long enough",
+        InfeasibleKind.start_speed,
+    )
+
+
+def _mccormick_error(
+    mesh: Mesh, train: TrainModel, setup: AdhesionSetup, sol: Solution
+) -> tuple[float, float]:
+    """err_ave and err_max of paper eq. 41–42: μ_model vs ψ(v)·γ(vs_model)."""
+    mu = sol.adhesion_force_n / (setup.safety_factor * train.powered_mass_kg * G)
+    v = np.sqrt(np.maximum((sol.b[:-1] + sol.b[1:]) / 2, 0))
+    real = np.empty(mesh.n)
+    for cond in set(mesh.conditions):
+        m = np.array([c == cond for c in mesh.conditions])
+        real[m] = psi(v[m]) * creep_curve(cond).gamma(sol.creep_model_mps[m])
+    scale = max(float(np.abs(mu).max()), 1e-12)
+    err = np.abs(mu - real) / scale
+    return float(err.mean()), float(err.max())
+
+
+def _refine(
+    mesh: Mesh,
+    train: TrainModel,
+    boundary: Boundary,
+    setup: AdhesionSetup,
+    sol: Solution,
+    clock: _Clock,
+    time_limit_s: float,
+) -> tuple[AdhesionSetup, Solution]:
+    """Per-segment creep secants and shrinking ψ/γ windows until err_max < 1% (MODEL.md §3.3)."""
+    k = setup.safety_factor
+    wg = train.powered_mass_kg * G
+    half_psi = np.full(mesh.n, 0.05)
+    half_gamma = 0.5 * (setup.gamma_upper - setup.gamma_lower) * 0.25
+    while clock.solves < REFINE_MAX_SOLVES:
+        _, err_max = _mccormick_error(mesh, train, setup, sol)
+        if err_max < REFINE_TARGET_ERR:
+            break
+        v = np.sqrt(np.maximum((sol.b[:-1] + sol.b[1:]) / 2, 0))
+        q0, q1 = psi_tangent_in_b(v)
+        psi_now = q0 + q1 * v**2
+        mu = sol.adhesion_force_n / (k * wg)
+        slope = setup.creep_slope.copy()
+        gamma_now = mu / np.maximum(psi_now, 1e-9)
+        for cond in set(mesh.conditions):
+            m = np.array([c == cond for c in mesh.conditions])
+            curve = creep_curve(cond)
+            vs = curve.inverse(gamma_now[m])
+            slope[m] = np.where(np.isnan(vs), slope[m], curve.secant_slope(vs))
+        lo_psi = np.maximum(psi_now - half_psi, np.minimum(q0 + q1 * mesh.speed_limit_mps**2, q0))
+        hi_psi = np.minimum(psi_now + half_psi, np.minimum(q0, 1.0))
+        box_lo = np.minimum(setup.gamma_lower, 0.0)
+        lo_g = np.maximum(gamma_now - half_gamma, box_lo)
+        hi_g = np.minimum(gamma_now + half_gamma, setup.gamma_upper)
+        trial = AdhesionSetup(
+            psi_lower=lo_psi,
+            psi_upper=hi_psi,
+            gamma_lower=lo_g,
+            gamma_upper=hi_g,
+            psi_q0=q0,
+            psi_q1=q1,
+            creep_slope=slope,
+            loss_weight=loss_weight(train, k, psi(v), slope, v),
+            gamma_peak=setup.gamma_peak,
+            safety_factor=k,
+            wheelset=setup.wheelset,
+            penalty_lambda=setup.penalty_lambda,
+        )
+        try:
+            new = clock.run(_build(mesh, train, boundary, trial), time_limit_s)
+        except Infeasible:
+            half_psi *= 2
+            half_gamma *= 2
+            continue
+        psi_sol = q0 + q1 * (new.b[:-1] + new.b[1:]) / 2
+        gam_sol = slope * new.creep_model_mps
+        eps = 1e-6
+        touched = (
+            (psi_sol <= lo_psi + eps) & (lo_psi > trial.psi_lower.min() - 1)
+            | (psi_sol >= hi_psi - eps)
+            | (gam_sol <= lo_g + eps) & (lo_g > box_lo + eps)
+            | (gam_sol >= hi_g - eps) & (hi_g < setup.gamma_upper - eps)
+        )
+        setup, sol = trial, new
+        half_psi = np.where(touched, half_psi * 2, half_psi * WINDOW_SHRINK)
+        half_gamma = np.where(touched, half_gamma * 2, half_gamma * WINDOW_SHRINK)
+    return setup, sol
+
+
+def plan(
+    request: PlanRequest,
+    *,
+    start: RunStart | None = None,
+    running_time_s: float | None = None,
+    cache: BoundsCache = DEFAULT_CACHE,
+    time_limit_s: float = DEFAULT_TIME_LIMIT_S,
+    plan_id: str | None = None,
+) -> PlanOutcome:
+    """Plan the run (or the rest of it from `start`) energy-optimally within the running time.
+
+    Raises `ProgramInfeasible` (with the minimum running time where one exists),
+    `NumericalSolverError` or `SolverTimeLimitError`; never returns an unchecked plan.
+    """
+    started = time.perf_counter()
+    start = start or RunStart()
+    train = TrainModel.from_spec(request.train_spec)
+    o = request.options
+    t_run = request.timetable.running_time_s if running_time_s is None else running_time_s
+    boundary = _boundary(request, start, t_run)
+    mesh = _mesh(request, train, start.position_m)
+    clock = _Clock()
+    boxes: dict[str, tuple[ModeBox, bool]] = {}
+    setup: AdhesionSetup | None = None
+    err: tuple[float, float] | None = None
+    try:
+        if o.model is ModelKind.conventional:
+            sol = clock.run(_build(mesh, train, boundary, None), time_limit_s)
+        else:
+            boxes = _mode_boxes(mesh, train, o.safety_factor, cache)
+            speed, force = _guide(request, train, mesh, boundary, clock, time_limit_s)
+            setup = _adhesion_setup(mesh, train, boxes, request, speed, force)
+            sol = clock.run(_build(mesh, train, boundary, setup), time_limit_s)
+            if o.accuracy is Accuracy.refined:
+                setup, sol = _refine(mesh, train, boundary, setup, sol, clock, time_limit_s)
+            err = _mccormick_error(mesh, train, setup, sol)
+    except Infeasible:
+        if setup is None and o.model is ModelKind.adhesion:
+            guide = 0.7 * mesh.speed_limit_mps
+            setup = _adhesion_setup(mesh, train, boxes, request, guide, np.zeros(mesh.n))
+        raise _diagnose(request, train, mesh, boundary, setup, time_limit_s) from None
+
+    loss = creep_loss_j(mesh, setup, sol)
+    checks = run_checks(
+        mesh,
+        train,
+        boundary,
+        sol,
+        adhesion_model=setup is not None,
+        safety_factor=o.safety_factor,
+        loss_j=loss,
+    )
+    seg_e = segment_energy_j(train, mesh, sol, loss)
+    aux_j = train.spec.auxiliary_power_w * sol.tau.sum()
+    response = PlanResponse(
+        plan_id=plan_id or uuid.uuid4().hex,
+        status=PlanStatus(sol.status),
+        model=o.model,
+        accuracy=o.accuracy if setup is not None else Accuracy.fast,
+        wheelset=o.wheelset if setup is not None else WheelsetForm.linearised,
+        service_version=SERVICE_VERSION,
+        energy_kwh=(seg_e.sum() + aux_j) / 3.6e6,
+        traction_energy_kwh=np.maximum(seg_e, 0).sum() / 3.6e6,
+        regenerated_energy_kwh=np.maximum(-seg_e, 0).sum() / 3.6e6,
+        auxiliary_energy_kwh=aux_j / 3.6e6,
+        creep_loss_kwh=loss.sum() / 3.6e6,
+        running_time_s=float(sol.tau.sum()),
+        segments=mesh.n,
+        profile=build_profile(
+            mesh,
+            train,
+            sol,
+            seg_e,
+            o.safety_factor,
+            boundary.start_time_s,
+            adhesion_model=setup is not None,
+        ),
+        advice=[],
+        bounds=[
+            ModeBounds(
+                rail_condition=box.condition,
+                psi_lower=box.psi_lower,
+                psi_upper=box.psi_upper,
+                gamma_lower=box.gamma_lower,
+                gamma_upper=box.gamma_upper,
+                from_cache=hit,
+            )
+            for box, hit in boxes.values()
+        ],
+        adhesion_accuracy=(
+            AdhesionAccuracy(err_ave=err[0], err_max=err[1], solves=clock.solves)
+            if err is not None
+            else None
+        ),
+        checks=checks,
+        checks_passed=all(c.passed for c in checks if c.enforced),
+        timings_ms=Timings(
+            build=1e3 * clock.build_s,
+            solve=1e3 * clock.solve_s,
+            total=1e3 * (time.perf_counter() - started),
+        ),
+    )
+    response = response.model_copy(update={"advice": advice_from_profile(response.profile)})
+    windows = {}
+    if setup is not None:
+        windows = {
+            "psi_lower": setup.psi_lower.tolist(),
+            "psi_upper": setup.psi_upper.tolist(),
+            "gamma_lower": setup.gamma_lower.tolist(),
+            "gamma_upper": setup.gamma_upper.tolist(),
+            "creep_slope": setup.creep_slope.tolist(),
+        }
+    return PlanOutcome(response=response, mesh=mesh, solution=sol, windows=windows)
+
+
+def minimum_running_time(
+    request: PlanRequest,
+    *,
+    time_limit_s: float = DEFAULT_TIME_LIMIT_S,
+    cache: BoundsCache = DEFAULT_CACHE,
+) -> float:
+    """The shortest running time (s) the line and train allow under the request's model."""
+    train = TrainModel.from_spec(request.train_spec)
+    mesh = _mesh(request, train, 0.0)
+    boundary = _boundary(request, RunStart(), None)
+    setup = None
+    if request.options.model is ModelKind.adhesion:
+        boxes = _mode_boxes(mesh, train, request.options.safety_factor, cache)
+        guide = 0.8 * mesh.speed_limit_mps
+        setup = _adhesion_setup(mesh, train, boxes, request, guide, np.zeros(mesh.n))
+    try:
+        sol = solve(_build(mesh, train, boundary, setup), time_limit_s=time_limit_s)
+    except Infeasible:
+        raise _diagnose(request, train, mesh, boundary, setup, time_limit_s) from None
+    return float(sol.tau.sum())

@@ -1,0 +1,110 @@
+"""Train physics derived from a `TrainSpec`: masses, resistance and the motor force envelopes."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from schemas.train import CurvePoint, TrainSpec
+
+G = 9.81
+"""Gravitational acceleration (m/s²)."""
+
+
+@dataclass(frozen=True)
+class Envelope:
+    """`F <= min_k(slope_k v + intercept_k, a_j / v + c_j)` (N, v in m/s), concave lines."""
+
+    slopes: np.ndarray
+    intercepts: np.ndarray
+    hyperbola_a: np.ndarray
+    hyperbola_c: np.ndarray
+
+    def limit(self, v_mps: np.ndarray | float) -> np.ndarray:
+        """Largest force (N) at speed v (m/s)."""
+        v = np.atleast_1d(np.asarray(v_mps, float))
+        lines = self.slopes[:, None] * v[None, :] + self.intercepts[:, None]
+        out = lines.min(axis=0)
+        if len(self.hyperbola_a):
+            with np.errstate(divide="ignore"):
+                hyp = self.hyperbola_a[:, None] / np.maximum(v[None, :], 1e-9)
+            out = np.minimum(out, (hyp + self.hyperbola_c[:, None]).min(axis=0))
+        return np.maximum(out, 0.0)
+
+
+def _envelope(
+    max_force_n: float,
+    max_power_w: float,
+    curve: list[CurvePoint] | None,
+    hyperbolas: list[tuple[float, float]],
+) -> Envelope:
+    slopes, intercepts = [0.0], [max_force_n]
+    if curve:
+        v = np.array([p.speed_mps for p in curve])
+        f = np.array([p.force_n for p in curve])
+        k = np.diff(f) / np.diff(v)
+        slopes += list(k)
+        intercepts += list(f[:-1] - k * v[:-1])
+    a = [max_power_w] + [h[0] for h in hyperbolas]
+    c = [0.0] + [h[1] for h in hyperbolas]
+    return Envelope(np.array(slopes), np.array(intercepts), np.array(a), np.array(c))
+
+
+@dataclass(frozen=True)
+class TrainModel:
+    """The numbers the models need, SI units."""
+
+    spec: TrainSpec
+    mass_kg: float
+    effective_mass_kg: float
+    """M (1 + ρ): mass plus rotating mass, for the conventional model (kg)."""
+    powered_mass_kg: float
+    """W: mass on the powered axles (kg)."""
+    wheel_inertia_kg_m2: float
+    wheel_radius_m: float
+    gear_ratio: float
+    max_speed_mps: float
+    traction: Envelope
+    regen: Envelope
+
+    @classmethod
+    def from_spec(cls, spec: TrainSpec) -> TrainModel:
+        """Derive the model numbers from a wire `TrainSpec`."""
+        return cls(
+            spec=spec,
+            mass_kg=spec.mass_kg,
+            effective_mass_kg=spec.mass_kg * (1 + spec.rotating_mass_factor),
+            powered_mass_kg=spec.mass_kg * spec.powered_axle_share,
+            wheel_inertia_kg_m2=spec.effective_wheel_inertia_kg_m2,
+            wheel_radius_m=spec.wheel_radius_m,
+            gear_ratio=spec.gear_ratio,
+            max_speed_mps=spec.max_speed_kmh / 3.6,
+            traction=_envelope(
+                spec.max_traction_force_n,
+                spec.max_traction_power_w,
+                spec.traction_curve,
+                [(h.power_w, h.offset_n) for h in spec.traction_hyperbolas],
+            ),
+            regen=_envelope(
+                spec.max_regen_force_n,
+                spec.max_regen_power_w,
+                spec.regen_curve,
+                [(h.power_w, h.offset_n) for h in spec.regen_hyperbolas],
+            ),
+        )
+
+    @property
+    def wheel_mass_equivalent_kg(self) -> float:
+        """J_w / R_w²: the wheelset inertia as a mass at the rim (kg)."""
+        return self.wheel_inertia_kg_m2 / self.wheel_radius_m**2
+
+    def davis_n(self, v_mps: np.ndarray, v2_mps2: np.ndarray | None = None) -> np.ndarray:
+        """Davis running resistance A + B v + C v² (N); `v2` may carry the mean of v² separately."""
+        s = self.spec
+        v2 = v_mps**2 if v2_mps2 is None else v2_mps2
+        return s.davis_a_n + s.davis_b_n_per_mps * v_mps + s.davis_c_n_per_mps2 * v2
+
+    def gravity_n(self, gradient_permille: np.ndarray) -> np.ndarray:
+        """Gradient resistance M g i / 1000 (N, + uphill)."""
+        return self.mass_kg * G * gradient_permille / 1000.0
