@@ -26,6 +26,8 @@ T0 = L0 / V0
 """Time scale (s)."""
 E0 = F0 * L0
 """Energy scale (J)."""
+MIN_TIME_ENERGY_WEIGHT = 1e-3
+"""Weight of the energy in the minimum-time objective (scaled units)."""
 
 
 @dataclass(frozen=True)
@@ -153,7 +155,8 @@ def build_problem(
         e >= spec.regen_efficiency * motor_work + loss,
     ]
     if boundary.running_time_s is None:
-        objective = cp.Minimize(cp.sum(tau))
+        # Among the fastest runs, the cheapest: keeps e tight at a cost of < 0.01 s per 28 kWh.
+        objective = cp.Minimize(cp.sum(tau) + MIN_TIME_ENERGY_WEIGHT * cp.sum(e))
     else:
         aux = spec.auxiliary_power_w * T0 / E0
         objective = cp.Minimize(cp.sum(e) + aux * cp.sum(tau) + penalty)

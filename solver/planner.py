@@ -332,8 +332,12 @@ def plan(
     cache: BoundsCache = DEFAULT_CACHE,
     time_limit_s: float = DEFAULT_TIME_LIMIT_S,
     plan_id: str | None = None,
+    minimum_time: bool = False,
 ) -> PlanOutcome:
     """Plan the run (or the rest of it from `start`) energy-optimally within the running time.
+
+    `running_time_s` overrides the timetable's (a re-plan passes the time left);
+    `minimum_time` plans the fastest run instead (for a train that is already late).
 
     Raises `ProgramInfeasible` (with the minimum running time where one exists),
     `NumericalSolverError` or `SolverTimeLimitError`; never returns an unchecked plan.
@@ -343,6 +347,8 @@ def plan(
     train = TrainModel.from_spec(request.train_spec)
     o = request.options
     t_run = request.timetable.running_time_s if running_time_s is None else running_time_s
+    if minimum_time:
+        t_run = None
     boundary = _boundary(request, start, t_run)
     mesh = _mesh(request, train, start.position_m)
     clock = _Clock()
