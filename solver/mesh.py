@@ -99,6 +99,8 @@ def build_mesh(
 
     pieces = np.diff(cuts)
     counts = np.maximum(1, np.rint(pieces / target)).astype(int)
+    if counts.sum() < 2:
+        counts[np.argmax(pieces)] += 1
     nodes = np.concatenate(
         [
             np.linspace(a, b, k, endpoint=False)

@@ -43,8 +43,8 @@ GUIDE_SEGMENT_M = 400.0
 MIN_LOSS_SPEED_MPS = 5.0
 """Speed floor in the creep-loss weight f·vs/v, for robustness near standstill."""
 REFINE_TARGET_ERR = 0.01
-REFINE_MAX_SOLVES = 8
-WINDOW_SHRINK = 0.6
+REFINE_MAX_SOLVES = 12
+WINDOW_SHRINK = 0.5
 
 
 @dataclass(frozen=True)
@@ -268,7 +268,7 @@ def _refine(
     k = setup.safety_factor
     wg = train.powered_mass_kg * G
     half_psi = np.full(mesh.n, 0.05)
-    half_gamma = 0.5 * (setup.gamma_upper - setup.gamma_lower) * 0.25
+    half_gamma = 0.125 * (setup.gamma_upper - setup.gamma_lower)
     while clock.solves < REFINE_MAX_SOLVES:
         _, err_max = _mccormick_error(mesh, train, setup, sol)
         if err_max < REFINE_TARGET_ERR:
@@ -284,11 +284,14 @@ def _refine(
             curve = creep_curve(cond)
             vs = curve.inverse(gamma_now[m])
             slope[m] = np.where(np.isnan(vs), slope[m], curve.secant_slope(vs))
-        lo_psi = np.maximum(psi_now - half_psi, np.minimum(q0 + q1 * mesh.speed_limit_mps**2, q0))
-        hi_psi = np.minimum(psi_now + half_psi, np.minimum(q0, 1.0))
-        box_lo = np.minimum(setup.gamma_lower, 0.0)
-        lo_g = np.maximum(gamma_now - half_gamma, box_lo)
-        hi_g = np.minimum(gamma_now + half_gamma, setup.gamma_upper)
+        psi_floor = np.minimum(q0 + q1 * mesh.speed_limit_mps**2, q0)
+        psi_ceil = np.minimum(q0, 1.0)
+        lo_psi = np.maximum(psi_now - half_psi, psi_floor)
+        hi_psi = np.minimum(psi_now + half_psi, psi_ceil)
+        # γ windows nest inside the previous ones (the lower edge never above zero creep).
+        outer_lo, outer_hi = np.minimum(setup.gamma_lower, 0.0), setup.gamma_upper
+        lo_g = np.maximum(gamma_now - half_gamma, outer_lo)
+        hi_g = np.minimum(gamma_now + half_gamma, outer_hi)
         trial = AdhesionSetup(
             psi_lower=lo_psi,
             psi_upper=hi_psi,
@@ -309,14 +312,15 @@ def _refine(
             half_psi *= 2
             half_gamma *= 2
             continue
+        # A window edge that binds inside the valid box may cut off the optimum: widen it.
         psi_sol = q0 + q1 * (new.b[:-1] + new.b[1:]) / 2
         gam_sol = slope * new.creep_model_mps
         eps = 1e-6
         touched = (
-            (psi_sol <= lo_psi + eps) & (lo_psi > trial.psi_lower.min() - 1)
-            | (psi_sol >= hi_psi - eps)
-            | (gam_sol <= lo_g + eps) & (lo_g > box_lo + eps)
-            | (gam_sol >= hi_g - eps) & (hi_g < setup.gamma_upper - eps)
+            ((psi_sol <= lo_psi + eps) & (lo_psi > psi_floor + eps))
+            | ((psi_sol >= hi_psi - eps) & (hi_psi < psi_ceil - eps))
+            | ((gam_sol <= lo_g + eps) & (lo_g > outer_lo + eps))
+            | ((gam_sol >= hi_g - eps) & (hi_g < outer_hi - eps))
         )
         setup, sol = trial, new
         half_psi = np.where(touched, half_psi * 2, half_psi * WINDOW_SHRINK)

@@ -32,6 +32,32 @@ class Envelope:
             out = np.minimum(out, (hyp + self.hyperbola_c[:, None]).min(axis=0))
         return np.maximum(out, 0.0)
 
+    def binding(self, v_max_mps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Which branches can bind on a segment whose speed stays in [0, v_max] (line, hyperbola).
+
+        Returns boolean masks of shape (branches, segments); a branch that lies above the others
+        everywhere on the segment's speed range adds only rows to the problem.
+        """
+        limits, inverse = np.unique(v_max_mps, return_inverse=True)
+        grid = np.linspace(0.0, 1.0, 257)[None, :] * limits[:, None]
+        v = np.maximum(grid, 1e-3)
+        lines = self.slopes[:, None, None] * v[None] + self.intercepts[:, None, None]
+        hyp = self.hyperbola_a[:, None, None] / v[None] + self.hyperbola_c[:, None, None]
+        branches = np.concatenate([lines, hyp])
+        lowest = branches.min(axis=0)
+        binds = (branches <= lowest[None] * (1 + 1e-9) + 1e-6).any(axis=2)
+        # Identical branches: keep the first only.
+        _, first = np.unique(
+            np.c_[np.r_[self.slopes, -self.hyperbola_a], np.r_[self.intercepts, self.hyperbola_c]],
+            axis=0,
+            return_index=True,
+        )
+        keep = np.zeros(len(branches), bool)
+        keep[first] = True
+        binds &= keep[:, None]
+        n_lines = len(self.slopes)
+        return binds[:n_lines][:, inverse], binds[n_lines:][:, inverse]
+
 
 def _envelope(
     max_force_n: float,
