@@ -8,7 +8,7 @@ Rail modes follow the SFERA / EN 15595 categories with Cc = Cd = s (MODEL.md §4
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cache
+from functools import cache, cached_property
 
 import numpy as np
 
@@ -41,12 +41,12 @@ class CreepCurve:
     cc: float
     cd: float
 
-    @property
+    @cached_property
     def peak_creep_mps(self) -> float:
         """vs* where γ peaks: the edge of the stable region (m/s)."""
         return float(np.log(self.cb * self.cd / (self.ca * self.cc)) / (self.cb - self.ca))
 
-    @property
+    @cached_property
     def peak(self) -> float:
         """γ at its peak (dimensionless)."""
         return float(self.gamma(self.peak_creep_mps))
@@ -130,7 +130,12 @@ def creep_for_force(
     """Creep speed (m/s) the true law needs to carry `force_n` at `v_mps` (no k); nan = slip."""
     out = np.empty(len(force_n))
     gamma = force_n / (axle_weight_n * psi(v_mps))
-    for cond in set(conditions):
-        mask = np.array([c == cond for c in conditions])
+    for cond, mask in mode_masks(conditions).items():
         out[mask] = creep_curve(cond).inverse(gamma[mask])
     return out
+
+
+def mode_masks(conditions: tuple[RailCondition, ...]) -> dict[RailCondition, np.ndarray]:
+    """A boolean mask over the segments for each rail condition present."""
+    labels = np.array([c.value for c in conditions])
+    return {c: labels == c.value for c in RailCondition if c.value in set(labels)}

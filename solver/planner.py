@@ -23,14 +23,15 @@ from schemas.plan import (
     Timings,
     WheelsetForm,
 )
-from solver.adhesion import creep_curve, psi, psi_tangent_in_b
+from solver.adhesion import creep_curve, mode_masks, psi, psi_tangent_in_b
 from solver.bounds import DEFAULT_CACHE, BoundsCache, ModeBox
 from solver.checks import run_checks, segment_energy_j
 from solver.errors import InfeasibleKind, ProgramInfeasible
 from solver.mesh import Mesh, build_mesh
-from solver.models import AdhesionSetup, Boundary, Built, Solution, build_problem
+from solver.models import AdhesionSetup, Boundary, Solution
 from solver.profiles import advice_from_profile, build_profile
-from solver.solve import DEFAULT_TIME_LIMIT_S, Infeasible, solve
+from solver.socp import DirectProblem, build_direct
+from solver.solve import DEFAULT_TIME_LIMIT_S, Infeasible, solve_direct
 from solver.train import G, TrainModel
 
 try:
@@ -72,9 +73,9 @@ class _Clock:
     solve_s: float = 0.0
     solves: int = 0
 
-    def run(self, built: Built, time_limit_s: float) -> Solution:
-        sol = solve(built, time_limit_s=time_limit_s)
-        self.build_s += built.build_s + sol.compile_s
+    def run(self, problem: DirectProblem, time_limit_s: float) -> Solution:
+        sol = solve_direct(problem, time_limit_s=time_limit_s)
+        self.build_s += problem.build_s
         self.solve_s += sol.solve_s
         self.solves += 1
         return sol
@@ -109,11 +110,10 @@ def _mesh(request: PlanRequest, train: TrainModel, start_m: float, coarse: bool 
     )
 
 
-def _build(mesh: Mesh, train: TrainModel, boundary: Boundary, setup: AdhesionSetup | None) -> Built:
-    t = time.perf_counter()
-    built = build_problem(mesh, train, boundary, setup)
-    built.build_s = time.perf_counter() - t
-    return built
+def _build(
+    mesh: Mesh, train: TrainModel, boundary: Boundary, setup: AdhesionSetup | None
+) -> DirectProblem:
+    return build_direct(mesh, train, boundary, setup)
 
 
 def _mode_boxes(
@@ -144,8 +144,7 @@ def _adhesion_setup(
     psi_hat = psi(guide_speed_mps)
     gamma_need = guide_force_n / (k * train.powered_mass_kg * G * psi_hat)
     slope = np.empty(mesh.n)
-    for cond in set(mesh.conditions):
-        m = np.array([c == cond for c in mesh.conditions])
+    for cond, m in mode_masks(mesh.conditions).items():
         curve = creep_curve(cond)
         vs = curve.inverse(gamma_need[m])
         vs = np.where(np.isnan(vs), curve.peak_creep_mps, vs)
@@ -212,7 +211,7 @@ def _diagnose(
     """Say why no plan exists: the minimum running time, or what has none."""
     min_time = Boundary(boundary.start_speed_mps, boundary.end_speed_mps, None)
     try:
-        sol = solve(_build(mesh, train, min_time, setup), time_limit_s=time_limit_s)
+        sol = solve_direct(_build(mesh, train, min_time, setup), time_limit_s=time_limit_s)
     except Infeasible:
         pass
     else:
@@ -226,7 +225,7 @@ def _diagnose(
         )
     from_rest = Boundary(0.0, boundary.end_speed_mps, None)
     try:
-        solve(_build(mesh, train, from_rest, setup), time_limit_s=time_limit_s)
+        solve_direct(_build(mesh, train, from_rest, setup), time_limit_s=time_limit_s)
     except Infeasible:
         return ProgramInfeasible(
             "the train cannot run this line with its traction (a gradient too steep to climb "
@@ -247,8 +246,7 @@ def _mccormick_error(
     mu = sol.adhesion_force_n / (setup.safety_factor * train.powered_mass_kg * G)
     v = np.sqrt(np.maximum((sol.b[:-1] + sol.b[1:]) / 2, 0))
     real = np.empty(mesh.n)
-    for cond in set(mesh.conditions):
-        m = np.array([c == cond for c in mesh.conditions])
+    for cond, m in mode_masks(mesh.conditions).items():
         real[m] = psi(v[m]) * creep_curve(cond).gamma(sol.creep_model_mps[m])
     scale = max(float(np.abs(mu).max()), 1e-12)
     err = np.abs(mu - real) / scale
@@ -279,8 +277,7 @@ def _refine(
         mu = sol.adhesion_force_n / (k * wg)
         slope = setup.creep_slope.copy()
         gamma_now = mu / np.maximum(psi_now, 1e-9)
-        for cond in set(mesh.conditions):
-            m = np.array([c == cond for c in mesh.conditions])
+        for cond, m in mode_masks(mesh.conditions).items():
             curve = creep_curve(cond)
             vs = curve.inverse(gamma_now[m])
             slope[m] = np.where(np.isnan(vs), slope[m], curve.secant_slope(vs))
@@ -465,7 +462,7 @@ def minimum_running_time(
         guide = 0.8 * mesh.speed_limit_mps
         setup = _adhesion_setup(mesh, train, boxes, request, guide, np.zeros(mesh.n))
     try:
-        sol = solve(_build(mesh, train, boundary, setup), time_limit_s=time_limit_s)
+        sol = solve_direct(_build(mesh, train, boundary, setup), time_limit_s=time_limit_s)
     except Infeasible:
         raise _diagnose(request, train, mesh, boundary, setup, time_limit_s) from None
     return float(sol.tau.sum())

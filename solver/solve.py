@@ -9,6 +9,7 @@ import cvxpy as cp
 
 from solver.errors import NumericalSolverError, SolverTimeLimitError
 from solver.models import Built, Solution, extract
+from solver.socp import DirectProblem, read_solution, settings
 
 PLAN_STATUSES = {cp.OPTIMAL: "optimal", cp.OPTIMAL_INACCURATE: "optimal_inaccurate"}
 """cvxpy statuses that yield a plan (the inaccurate one is flagged and still checked)."""
@@ -56,3 +57,24 @@ def solve(built: Built, *, time_limit_s: float = DEFAULT_TIME_LIMIT_S) -> Soluti
             )
         raise NumericalSolverError("the solver hit its iteration limit without converging")
     raise NumericalSolverError(f"the solver returned status {status!r}")
+
+
+CLARABEL_PLAN = {"Solved": "optimal", "AlmostSolved": "optimal_inaccurate"}
+"""Clarabel statuses that yield a plan; every other status has its own outcome below."""
+CLARABEL_INFEASIBLE = {"PrimalInfeasible", "AlmostPrimalInfeasible"}
+
+
+def solve_direct(problem: DirectProblem, *, time_limit_s: float = DEFAULT_TIME_LIMIT_S) -> Solution:
+    """Solve a directly assembled program with Clarabel; same outcomes as `solve`."""
+    result = problem.program.solve(settings(time_limit_s))
+    if result.status in CLARABEL_PLAN:
+        return read_solution(problem, result, CLARABEL_PLAN[result.status])
+    if result.status in CLARABEL_INFEASIBLE:
+        raise Infeasible(result.status)
+    if result.status == "MaxTime":
+        raise SolverTimeLimitError(
+            f"the solver hit its time limit of {time_limit_s:g} s: use fewer segments"
+        )
+    if result.status == "MaxIterations":
+        raise NumericalSolverError("the solver hit its iteration limit without converging")
+    raise NumericalSolverError(f"the solver stopped with status {result.status}")

@@ -15,7 +15,7 @@ from schemas.line import Curve, Gradient, Line, SpeedLimit, Timetable
 from schemas.plan import PlanOptions, PlanRequest
 from schemas.train import CurvePoint, PowerHyperbola, TrainSpec
 
-T = TypeVar("T")
+Value = TypeVar("Value")
 
 LENGTH_M = {"m": 1.0, "km": 1e3}
 SPEED_KMH = {"km/h": 1.0, "m/s": 3.6}
@@ -76,7 +76,7 @@ def _quantity(train: dict[str, Any], key: str, units: dict[str, float]) -> float
 
 
 def _formula_units(entry: dict[str, Any], where: str) -> tuple[float, float]:
-    """N per force unit and speed units per m/s of a formula, read from its `F(…)`, `v(…)` text."""
+    """N per force unit and speed units per m/s, from the `F(…)`, `v(…)` text (default kN, m/s)."""
     text = str(entry.get("formula", ""))
     force = re.search(r"\bF\s*\(([^)]*)\)", text)
     speed = re.search(r"\bv\s*\(([^)]*)\)", text)
@@ -219,8 +219,8 @@ def _changes(
 
 
 def _slice(
-    changes: list[tuple[float, T]], from_m: float, to_m: float, key: str
-) -> list[tuple[float, T]]:
+    changes: list[tuple[float, Value]], from_m: float, to_m: float, key: str
+) -> list[tuple[float, Value]]:
     """The changes holding on [from_m, to_m), shifted to start at 0, equal neighbours merged."""
     if changes[0][0] > from_m:
         raise ValueError(
@@ -229,7 +229,7 @@ def _slice(
         )
     held = [(0.0, value) for position, value in changes if position <= from_m][-1:]
     inside = [(position - from_m, value) for position, value in changes if from_m < position < to_m]
-    merged: list[tuple[float, T]] = []
+    merged: list[tuple[float, Value]] = []
     for start, value in held + inside:
         if not merged or value != merged[-1][1]:
             merged.append((start, value))

@@ -1,0 +1,201 @@
+"""A small sparse builder of second-order cone programs for Clarabel.
+
+Vectorised affine expressions `A x + c` over the program's variables, stored as COO triplets, and
+constraints `expr == 0`, `expr <= 0` and `‖(x, y)‖ <= t` (three-dimensional cones, one per row).
+It exists because cvxpy's compile of the EETC models costs about a third of Clarabel's own time
+at N = 1 000; the cvxpy formulation in `solver.models` stays the readable reference.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import clarabel
+import numpy as np
+import scipy.sparse as sp
+
+
+@dataclass(frozen=True)
+class Affine:
+    """m affine functions of the variables: value_r = Σ vals[k] x[cols[k]] over rows[k] = r, + const."""
+
+    rows: np.ndarray
+    cols: np.ndarray
+    vals: np.ndarray
+    const: np.ndarray
+
+    # Let `array ± Affine` and `array * Affine` reach the reflected operators below.
+    __array_ufunc__ = None
+
+    @property
+    def m(self) -> int:
+        return len(self.const)
+
+    @staticmethod
+    def constant(values: np.ndarray | float, m: int | None = None) -> Affine:
+        """A constant vector (no variables)."""
+        c = np.broadcast_to(np.asarray(values, float), (m,) if m else np.shape(values)).copy()
+        empty = np.zeros(0, int)
+        return Affine(empty, empty, np.zeros(0), np.atleast_1d(c))
+
+    def _lift(self, other: Affine | np.ndarray | float) -> Affine:
+        return other if isinstance(other, Affine) else Affine.constant(other, self.m)
+
+    def __add__(self, other: Affine | np.ndarray | float) -> Affine:
+        o = self._lift(other)
+        if o.m != self.m:
+            raise ValueError(f"cannot add expressions of {self.m} and {o.m} rows")
+        return Affine(
+            np.r_[self.rows, o.rows],
+            np.r_[self.cols, o.cols],
+            np.r_[self.vals, o.vals],
+            self.const + o.const,
+        )
+
+    __radd__ = __add__
+
+    def __neg__(self) -> Affine:
+        return Affine(self.rows, self.cols, -self.vals, -self.const)
+
+    def __sub__(self, other: Affine | np.ndarray | float) -> Affine:
+        return self + (-self._lift(other))
+
+    def __rsub__(self, other: np.ndarray | float) -> Affine:
+        return (-self) + other
+
+    def __mul__(self, coef: np.ndarray | float) -> Affine:
+        """Row-wise scaling by a scalar or an array of length m."""
+        c = np.broadcast_to(np.asarray(coef, float), (self.m,))
+        return Affine(self.rows, self.cols, self.vals * c[self.rows], self.const * c)
+
+    __rmul__ = __mul__
+
+    def __truediv__(self, coef: np.ndarray | float) -> Affine:
+        return self * (1.0 / np.asarray(coef, float))
+
+    def __getitem__(self, index: slice | np.ndarray) -> Affine:
+        """Select rows (a slice or an index array)."""
+        picked = np.arange(self.m)[index]
+        new_row = np.full(self.m, -1)
+        new_row[picked] = np.arange(len(picked))
+        if len(picked) != len(np.unique(picked)):
+            raise ValueError("row selection must not repeat rows")
+        keep = new_row[self.rows] >= 0
+        return Affine(
+            new_row[self.rows[keep]], self.cols[keep], self.vals[keep], self.const[picked]
+        )
+
+    def sum(self) -> Affine:
+        """The sum of all rows, as one row."""
+        return Affine(np.zeros_like(self.rows), self.cols, self.vals, np.array([self.const.sum()]))
+
+    def value(self, x: np.ndarray) -> np.ndarray:
+        """Evaluate at a point x."""
+        out = self.const.copy()
+        np.add.at(out, self.rows, self.vals * x[self.cols])
+        return out
+
+
+def hstack(parts: list[Affine]) -> Affine:
+    """Concatenate expressions row-wise."""
+    offset, rows = 0, []
+    for p in parts:
+        rows.append(p.rows + offset)
+        offset += p.m
+    return Affine(
+        np.concatenate(rows),
+        np.concatenate([p.cols for p in parts]),
+        np.concatenate([p.vals for p in parts]),
+        np.concatenate([p.const for p in parts]),
+    )
+
+
+@dataclass(frozen=True)
+class ConicResult:
+    """Clarabel's answer: status name, primal point, objective, iterations, wall time (s)."""
+
+    status: str
+    x: np.ndarray
+    objective: float
+    iterations: int
+    solve_s: float
+
+
+class ConicProgram:
+    """min qᵀx subject to zero, non-negative and 3-dimensional second-order cone constraints."""
+
+    def __init__(self) -> None:
+        self.n = 0
+        self._zero: list[Affine] = []
+        self._nonneg: list[Affine] = []
+        self._soc: list[tuple[Affine, Affine, Affine]] = []
+        self._objective: Affine | None = None
+
+    def var(self, m: int) -> Affine:
+        """m new variables."""
+        idx = np.arange(self.n, self.n + m)
+        self.n += m
+        return Affine(np.arange(m), idx, np.ones(m), np.zeros(m))
+
+    def eq(self, expr: Affine) -> None:
+        """expr == 0 (every row)."""
+        self._zero.append(expr)
+
+    def le(self, expr: Affine) -> None:
+        """expr <= 0 (every row)."""
+        self._nonneg.append(-expr)
+
+    def soc(self, t: Affine, x: Affine, y: Affine) -> None:
+        """‖(x_r, y_r)‖ <= t_r for every row r."""
+        self._soc.append((t, x, y))
+
+    def minimize(self, expr: Affine) -> None:
+        """The linear objective (one row)."""
+        self._objective = expr
+
+    def matrices(self) -> tuple[sp.csc_matrix, np.ndarray, np.ndarray, list[object]]:
+        """Clarabel's A, b, q and cones for `A x + s = b, s ∈ K` (an expression f ∈ K ⇔ s = f)."""
+        blocks: list[Affine] = []
+        cones: list[object] = []
+        if self._zero:
+            z = hstack(self._zero)
+            blocks.append(z)
+            cones.append(clarabel.ZeroConeT(z.m))
+        if self._nonneg:
+            nn = hstack(self._nonneg)
+            blocks.append(nn)
+            cones.append(clarabel.NonnegativeConeT(nn.m))
+        for t, x, y in self._soc:
+            m = t.m
+            # Interleave (t_r, x_r, y_r) so each row forms one cone.
+            stacked = hstack([t, x, y])
+            order = np.arange(3 * m).reshape(3, m).T.ravel()
+            inverse = np.empty_like(order)
+            inverse[order] = np.arange(3 * m)
+            blocks.append(
+                Affine(inverse[stacked.rows], stacked.cols, stacked.vals, stacked.const[order])
+            )
+            cones.extend(clarabel.SecondOrderConeT(3) for _ in range(m))
+        f = hstack(blocks)
+        a = sp.csc_matrix((-f.vals, (f.rows, f.cols)), shape=(f.m, self.n))
+        q = np.zeros(self.n)
+        if self._objective is not None:
+            np.add.at(q, self._objective.cols, self._objective.vals)
+        return a, f.const, q, cones
+
+    def solve(self, settings: clarabel.DefaultSettings) -> ConicResult:
+        """Assemble and solve; the wall time covers Clarabel's setup and solve."""
+        a, b, q, cones = self.matrices()
+        started = time.perf_counter()
+        solver = clarabel.DefaultSolver(sp.csc_matrix((self.n, self.n)), q, a, b, cones, settings)
+        sol = solver.solve()
+        elapsed = time.perf_counter() - started
+        const = self._objective.const[0] if self._objective is not None else 0.0
+        return ConicResult(
+            status=str(sol.status),
+            x=np.asarray(sol.x, float),
+            objective=float(sol.obj_val) + const,
+            iterations=int(sol.iterations),
+            solve_s=elapsed,
+        )

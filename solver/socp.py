@@ -1,0 +1,210 @@
+"""The EETC SOCPs assembled straight into Clarabel's matrices (the production path).
+
+Row for row the same program as the cvxpy formulation in `solver.models` (the reference, which a
+test holds this one to), built with `solver.conic` in a few milliseconds instead of cvxpy's
+compile. Scales, setup and solution types are shared with `solver.models`.
+"""
+
+from __future__ import annotations
+
+import time
+
+import clarabel
+import numpy as np
+
+from solver.conic import Affine, ConicProgram, ConicResult, hstack
+from solver.mesh import Mesh
+from solver.models import (
+    E0,
+    F0,
+    L0,
+    MIN_TIME_ENERGY_WEIGHT,
+    T0,
+    V0,
+    AdhesionSetup,
+    Boundary,
+    Solution,
+)
+from solver.train import G, TrainModel
+
+
+class DirectProblem:
+    """A built program and the handles to read its variables back."""
+
+    def __init__(self, program: ConicProgram, handles: dict[str, Affine], mesh: Mesh) -> None:
+        self.program = program
+        self.handles = handles
+        self.mesh = mesh
+        self.build_s = 0.0
+
+
+def _square_le(prog: ConicProgram, x: Affine, y: Affine) -> None:
+    """x² <= y rowwise, as ‖(2x, y − 1)‖ <= y + 1."""
+    prog.soc(y + 1.0, 2.0 * x, y - 1.0)
+
+
+def build_direct(
+    mesh: Mesh, train: TrainModel, boundary: Boundary, adhesion: AdhesionSetup | None = None
+) -> DirectProblem:
+    """The conventional SOCP (adhesion None) or the adhesion-aware one; see `solver.models`."""
+    started = time.perf_counter()
+    n = mesh.n
+    d = mesh.segment_m / L0
+    spec = train.spec
+    p = ConicProgram()
+
+    v_start, v_end = boundary.start_speed_mps / V0, boundary.end_speed_mps / V0
+    b_in, u_in = p.var(n - 1), p.var(n - 1)
+    b = hstack([Affine.constant(v_start**2, 1), b_in, Affine.constant(v_end**2, 1)])
+    u = hstack([Affine.constant(v_start, 1), u_in, Affine.constant(v_end, 1)])
+    tau, fm, fmec, e = p.var(n), p.var(n), p.var(n), p.var(n)
+    ubar = (u[:-1] + u[1:]) * 0.5
+    bbar = (b[:-1] + b[1:]) * 0.5
+    db = b[1:] - b[:-1]
+
+    lim = mesh.node_limit_mps[1:-1] / V0
+    p.le(b_in - lim**2)
+    p.le(-u_in)
+    p.le(-tau)
+    _square_le(p, u_in, b_in)
+    # τ (u_{i-1} + u_i) >= 2 D_i: rotated cone, exact for uniform acceleration.
+    p.soc(tau + 2.0 * ubar, Affine.constant(2 * np.sqrt(2 * d)), tau - 2.0 * ubar)
+    p.le(fmec)
+    p.le(-fmec - spec.max_mechanical_brake_force_n / F0)
+    if boundary.running_time_s is not None:
+        p.le(tau.sum() - boundary.running_time_s / T0)
+
+    for env, sign in ((train.traction, 1.0), (train.regen, -1.0)):
+        line_on, hyp_on = env.binding(mesh.speed_limit_mps)
+        for k0, c0, on in zip(env.slopes, env.intercepts, line_on, strict=True):
+            if on.any():
+                idx = np.flatnonzero(on)
+                p.le(sign * fm[idx] - (k0 * V0 / F0) * ubar[idx] - c0 / F0)
+        for a0, c0, on in zip(env.hyperbola_a, env.hyperbola_c, hyp_on, strict=True):
+            if on.any():
+                # F <= a / v̄ + c with 1 / v̄ = τ / D.
+                idx = np.flatnonzero(on)
+                p.le(sign * fm[idx] - tau[idx] * (a0 / (F0 * V0) / d[idx]) - c0 / F0)
+    if spec.max_acceleration_mps2 is not None:
+        p.le(db - 2 * spec.max_acceleration_mps2 * L0 / V0**2 * d)
+    if spec.max_deceleration_mps2 is not None:
+        p.le(-db - 2 * spec.max_deceleration_mps2 * L0 / V0**2 * d)
+
+    resistance = (
+        ubar * (spec.davis_b_n_per_mps * V0 / F0)
+        + bbar * (spec.davis_c_n_per_mps2 * V0**2 / F0)
+        + (spec.davis_a_n + train.gravity_n(mesh.gradient_permille)) / F0
+    )
+    handles = {"b": b, "u": u, "tau": tau, "fm": fm, "fmec": fmec, "e": e}
+    loss = Affine.constant(0.0, n)
+    penalty = Affine.constant(0.0, 1)
+    if adhesion is None:
+        kappa = train.effective_mass_kg * V0**2 / (2 * F0 * L0)
+        p.eq((fm + fmec) * d - db * kappa - resistance * d)
+    else:
+        extra, loss, penalty = _adhesion_part(p, mesh, train, adhesion, b, u, bbar, ubar, fm, fmec)
+        handles.update(extra)
+        kappa = train.mass_kg * V0**2 / (2 * F0 * L0)
+        p.eq((extra["fel"] + fmec) * d - db * kappa - resistance * d)
+
+    motor_work = fm * d
+    p.le((motor_work + loss) / spec.traction_efficiency - e)
+    p.le(motor_work * spec.regen_efficiency + loss - e)
+    if boundary.running_time_s is None:
+        p.minimize(tau.sum() + e.sum() * MIN_TIME_ENERGY_WEIGHT)
+    else:
+        aux = spec.auxiliary_power_w * T0 / E0
+        p.minimize(e.sum() + tau.sum() * aux + penalty)
+    problem = DirectProblem(p, handles, mesh)
+    problem.build_s = time.perf_counter() - started
+    return problem
+
+
+def _adhesion_part(
+    p: ConicProgram,
+    mesh: Mesh,
+    train: TrainModel,
+    a: AdhesionSetup,
+    b: Affine,
+    u: Affine,
+    bbar: Affine,
+    ubar: Affine,
+    fm: Affine,
+    fmec: Affine,
+) -> tuple[dict[str, Affine], Affine, Affine]:
+    """Wheelset, creep and the McCormick envelope of μ = ψ·γ (MODEL.md §3)."""
+    n = mesh.n
+    d = mesh.segment_m / L0
+    wg = train.powered_mass_kg * G
+    fel, vs = p.var(n), p.var(n)
+    mu = fel * (F0 / (a.safety_factor * wg))
+    gam = vs * a.creep_slope
+    psi_ = bbar * (a.psi_q1 * V0**2) + a.psi_q0
+    inertia = train.wheel_mass_equivalent_kg * V0**2 / (2 * F0 * L0)
+    p.le(a.gamma_lower - gam)
+    p.le(gam - a.gamma_upper)
+    p.le(a.psi_lower - psi_)
+    p.le(psi_ - a.psi_upper)
+    # McCormick envelope of the bilinear μ = ψ γ on [Ψ_L, Ψ_U] × [Γ_L, Γ_U].
+    p.le(gam * a.psi_lower + psi_ * a.gamma_lower - a.psi_lower * a.gamma_lower - mu)
+    p.le(gam * a.psi_upper + psi_ * a.gamma_upper - a.psi_upper * a.gamma_upper - mu)
+    p.le(mu - gam * a.psi_upper - psi_ * a.gamma_lower + a.psi_upper * a.gamma_lower)
+    p.le(mu - gam * a.psi_lower - psi_ * a.gamma_upper + a.psi_lower * a.gamma_upper)
+    # Braking through all axles stays within their adhesion (the paper bounds f_ele only).
+    all_axles = a.safety_factor * train.mass_kg * G / F0 * a.gamma_peak
+    p.le(-(fel + fmec) - psi_ * all_axles)
+    handles = {"fel": fel, "vs": vs, "mu": mu}
+    penalty = Affine.constant(0.0, 1)
+    if a.wheelset == "paper":
+        # ω̃ = ω R_w / V0: rim speed on the speed scale; βω̃ >= ω̃² relaxes βω = ω².
+        omega, beta = p.var(n + 1), p.var(n + 1)
+        _square_le(p, omega, beta)
+        p.eq(omega[np.array([0])] - u[np.array([0])])
+        p.eq(omega[np.array([n])] - u[np.array([n])])
+        p.eq(vs - ((omega[:-1] + omega[1:]) * 0.5 - ubar) * V0)
+        p.eq((fm - fel) * d - (beta[1:] - beta[:-1]) * inertia)
+        handles.update(omega=omega, beta_omega=beta)
+        weights = mesh.segment_m / mesh.segment_m.sum()
+        penalty = (beta[1:] * (weights * a.penalty_lambda * 3.6e6 / E0)).sum()
+    else:
+        p.eq((fm - fel) * d - (b[1:] - b[:-1]) * inertia)
+    # loss_i >= w_i vs_i² as a rotated cone on a new variable.
+    loss = p.var(n)
+    weight = a.loss_weight * mesh.segment_m / E0
+    _square_le(p, vs * np.sqrt(weight), loss)
+    return handles, loss, penalty
+
+
+def settings(time_limit_s: float) -> clarabel.DefaultSettings:
+    """Clarabel settings: energies to 1e-6 relative, far below what the physics can claim."""
+    s = clarabel.DefaultSettings()
+    s.verbose = False
+    s.time_limit = time_limit_s
+    s.max_iter = 200
+    s.tol_gap_abs = 1e-6
+    s.tol_gap_rel = 1e-6
+    s.tol_feas = 1e-7
+    return s
+
+
+def read_solution(problem: DirectProblem, result: ConicResult, status: str) -> Solution:
+    """The variables of a solved program in SI units."""
+    x = result.x
+    val = {k: h.value(x) for k, h in problem.handles.items()}
+    fm = val["fm"] * F0
+    return Solution(
+        b=val["b"] * V0**2,
+        u=val["u"] * V0,
+        tau=val["tau"] * T0,
+        motor_force_n=fm,
+        adhesion_force_n=val["fel"] * F0 if "fel" in val else fm,
+        mechanical_brake_force_n=val["fmec"] * F0,
+        energy_j=val["e"] * E0,
+        creep_model_mps=val["vs"] if "vs" in val else np.zeros_like(fm),
+        status=status,
+        objective=result.objective,
+        iterations=result.iterations,
+        solve_s=result.solve_s,
+        compile_s=0.0,
+        extras={k: val[k] for k in ("omega", "beta_omega") if k in val},
+    )
