@@ -22,7 +22,7 @@ STEEPEST_GRADIENT_PERMILLE = 100.0
 
 @dataclass(frozen=True)
 class ModeBox:
-    """McCormick box of one rail mode: ψ ∈ [psi_lower, psi_upper], γ ∈ [gamma_lower, gamma_upper]."""
+    """McCormick box of a rail mode: ψ ∈ [psi_lower, psi_upper], γ ∈ [gamma_lower, gamma_upper]."""
 
     condition: RailCondition
     psi_lower: float

@@ -75,7 +75,7 @@ def run_checks(
     safety_factor: float,
     loss_j: np.ndarray,
 ) -> list[Check]:
-    """All checks of MODEL.md §5 for a plan; `enforced=False` marks figures the model does not bind."""
+    """All checks of MODEL.md §5; `enforced=False` marks figures the model does not bind."""
     ph = plan_physics(mesh, sol)
     v = ph.speed_mps
     lim = mesh.node_limit_mps
@@ -205,7 +205,7 @@ def run_checks(
             "motor_envelope_at_nodes",
             node_excess,
             0.05,
-            "max F_m / envelope(faster node speed) − 1: discretisation, shrinks with segment length",
+            "max F_m / envelope(faster node speed) − 1: discretisation, shrinks with D",
             enforced=False,
         )
     )

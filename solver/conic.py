@@ -18,7 +18,7 @@ import scipy.sparse as sp
 
 @dataclass(frozen=True)
 class Affine:
-    """m affine functions of the variables: value_r = Σ vals[k] x[cols[k]] over rows[k] = r, + const."""
+    """m affine functions: value_r = Σ vals[k] x[cols[k]] over rows[k] = r, plus const[r]."""
 
     rows: np.ndarray
     cols: np.ndarray

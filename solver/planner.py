@@ -40,7 +40,7 @@ except metadata.PackageNotFoundError:  # running from a source tree
     SERVICE_VERSION = "0.0.0"
 
 GUIDE_SEGMENT_M = 400.0
-"""Segment length of the cheap conventional pre-solve that places the ψ tangents and creep slopes."""
+"""Segment length (m) of the cheap conventional pre-solve placing ψ tangents and creep slopes."""
 MIN_LOSS_SPEED_MPS = 5.0
 """Speed floor in the creep-loss weight f·vs/v, for robustness near standstill."""
 REFINE_TARGET_ERR = 0.01
