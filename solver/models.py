@@ -67,7 +67,7 @@ class Built:
     """A compiled-once cvxpy problem and the handles needed to read its solution."""
 
     problem: cp.Problem
-    vars: dict[str, cp.Variable]
+    vars: dict[str, cp.Expression]
     mesh: Mesh
     build_s: float = 0.0
     extras: dict[str, np.ndarray] = field(default_factory=dict)
@@ -177,13 +177,13 @@ def _adhesion_part(
     mesh: Mesh,
     train: TrainModel,
     a: AdhesionSetup,
-    b: cp.Variable,
-    u: cp.Variable,
+    b: cp.Expression,
+    u: cp.Expression,
     bbar: cp.Expression,
     ubar: cp.Expression,
     fm: cp.Variable,
     fmec: cp.Variable,
-) -> tuple[dict[str, cp.Variable], cp.Expression, cp.Expression | float]:
+) -> tuple[dict[str, cp.Expression], cp.Expression, cp.Expression | float]:
     """Wheelset, creep and the McCormick envelope of μ = ψ·γ (MODEL.md §3).
 
     Returns the new variables, the creep loss (scaled energy per segment) and the objective penalty.
@@ -224,7 +224,7 @@ def _adhesion_part(
         # Braking through all axles stays within their adhesion (the paper bounds f_ele only).
         fel + fmec >= -(a.safety_factor * train.mass_kg * G / F0) * cp.multiply(peaks, psi_),
     ]
-    extra = {"fel": fel, "vs": vs, "mu": mu}
+    extra: dict[str, cp.Expression] = {"fel": fel, "vs": vs, "mu": mu}
     penalty: cp.Expression | float = 0.0
     if a.wheelset == "paper":
         # ω̃ = ω R_w / V0: rim speed on the speed scale; βω̃ >= ω̃² relaxes βω = ω².

@@ -347,7 +347,9 @@ def plan(
     start = start or RunStart()
     train = TrainModel.from_spec(request.train_spec)
     o = request.options
-    t_run = request.timetable.running_time_s if running_time_s is None else running_time_s
+    t_run: float | None = (
+        request.timetable.running_time_s if running_time_s is None else running_time_s
+    )
     if minimum_time:
         t_run = None
     boundary = _boundary(request, start, t_run)

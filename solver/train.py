@@ -125,11 +125,14 @@ class TrainModel:
         """J_w / R_w²: the wheelset inertia as a mass at the rim (kg)."""
         return self.wheel_inertia_kg_m2 / self.wheel_radius_m**2
 
-    def davis_n(self, v_mps: np.ndarray, v2_mps2: np.ndarray | None = None) -> np.ndarray:
+    def davis_n(
+        self, v_mps: np.ndarray | float, v2_mps2: np.ndarray | None = None
+    ) -> np.ndarray:
         """Davis running resistance A + B v + C v² (N); `v2` may carry the mean of v² separately."""
         s = self.spec
-        v2 = v_mps**2 if v2_mps2 is None else v2_mps2
-        return s.davis_a_n + s.davis_b_n_per_mps * v_mps + s.davis_c_n_per_mps2 * v2
+        v = np.asarray(v_mps, float)
+        v2 = v**2 if v2_mps2 is None else v2_mps2
+        return s.davis_a_n + s.davis_b_n_per_mps * v + s.davis_c_n_per_mps2 * v2
 
     def gravity_n(self, gradient_permille: np.ndarray) -> np.ndarray:
         """Gradient resistance M g i / 1000 (N, + uphill)."""
