@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import time
 import uuid
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from importlib import metadata
 
 import numpy as np
@@ -43,6 +43,9 @@ GUIDE_SEGMENT_M = 400.0
 """Segment length (m) of the cheap conventional pre-solve placing ψ tangents and creep slopes."""
 MIN_LOSS_SPEED_MPS = 5.0
 """Speed floor in the creep-loss weight f·vs/v, for robustness near standstill."""
+TIGHTNESS_TOL = 1e-4
+"""max |u² − b| / max b above which a plan with time to spare is re-solved at its arrival time."""
+BIND_MAX_SOLVES = 4
 REFINE_TARGET_ERR = 0.01
 REFINE_MAX_SOLVES = 12
 WINDOW_SHRINK = 0.5
@@ -191,7 +194,12 @@ def _guide(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Speed and force per fine segment from a coarse conventional solve (tangent points)."""
     coarse = _mesh(request, train, mesh.nodes_m[0], coarse=True)
-    sol = clock.run(_build(coarse, train, boundary, None), time_limit_s)
+    try:
+        sol = clock.run(_build(coarse, train, boundary, None), time_limit_s)
+    except Infeasible:
+        # Near the minimum the coarse mesh may be just too slow: guide by its fastest run.
+        fastest = replace(boundary, running_time_s=None)
+        sol = clock.run(_build(coarse, train, fastest, None), time_limit_s)
     mids = 0.5 * (mesh.nodes_m[:-1] + mesh.nodes_m[1:])
     cmids = 0.5 * (coarse.nodes_m[:-1] + coarse.nodes_m[1:])
     rms = np.sqrt(np.maximum((sol.b[:-1] + sol.b[1:]) / 2, 0))
@@ -200,29 +208,81 @@ def _guide(
     return speed, force
 
 
+def _adhesion_solve(
+    request: PlanRequest,
+    train: TrainModel,
+    mesh: Mesh,
+    boundary: Boundary,
+    boxes: dict[str, tuple[ModeBox, bool]],
+    clock: _Clock,
+    time_limit_s: float,
+) -> tuple[AdhesionSetup, Solution]:
+    """One adhesion solve with ψ tangents and creep slopes from a coarse conventional solve.
+
+    When that is infeasible, the tangents are taken from the fastest adhesion run instead: at its
+    own speeds the tangents are exact, so any running time it meets is then feasible, and the
+    minimum reported to the user is one a plan can achieve. Raises `Infeasible` with no plan.
+    """
+    speed, force = _guide(request, train, mesh, boundary, clock, time_limit_s)
+    setup = _adhesion_setup(mesh, train, boxes, request, speed, force)
+    try:
+        return setup, clock.run(_build(mesh, train, boundary, setup), time_limit_s)
+    except Infeasible:
+        if boundary.running_time_s is None:
+            raise
+    fastest_setup, fastest = _adhesion_solve(
+        request, train, mesh, replace(boundary, running_time_s=None), boxes, clock, time_limit_s
+    )
+    if fastest.tau.sum() > boundary.running_time_s:
+        raise Infeasible(f"minimum {fastest.tau.sum():.3f} s")
+    v = np.sqrt(np.maximum((fastest.b[:-1] + fastest.b[1:]) / 2, 0))
+    setup = _adhesion_setup(mesh, train, boxes, request, v, fastest.adhesion_force_n)
+    return setup, clock.run(_build(mesh, train, boundary, setup), time_limit_s)
+
+
+def _minimum_time_s(
+    request: PlanRequest,
+    train: TrainModel,
+    mesh: Mesh,
+    boundary: Boundary,
+    boxes: dict[str, tuple[ModeBox, bool]],
+    time_limit_s: float,
+) -> float:
+    """The fastest run's time (s) under the request's model; raises `Infeasible` if none."""
+    fastest = replace(boundary, running_time_s=None)
+    clock = _Clock()
+    if request.options.model is ModelKind.conventional:
+        return float(clock.run(_build(mesh, train, fastest, None), time_limit_s).tau.sum())
+    _, sol = _adhesion_solve(request, train, mesh, fastest, boxes, clock, time_limit_s)
+    return float(sol.tau.sum())
+
+
 def _diagnose(
     request: PlanRequest,
     train: TrainModel,
     mesh: Mesh,
     boundary: Boundary,
-    setup: AdhesionSetup | None,
+    boxes: dict[str, tuple[ModeBox, bool]],
     time_limit_s: float,
 ) -> ProgramInfeasible:
     """Say why no plan exists: the minimum running time, or what has none."""
-    min_time = Boundary(boundary.start_speed_mps, boundary.end_speed_mps, None)
     try:
-        sol = solve_direct(_build(mesh, train, min_time, setup), time_limit_s=time_limit_s)
+        t_min = _minimum_time_s(request, train, mesh, boundary, boxes, time_limit_s)
     except Infeasible:
         pass
     else:
-        t_min = float(np.ceil(sol.tau.sum() * 10) / 10)
+        t_min = float(np.ceil(t_min * 10) / 10)
         asked = boundary.running_time_s or 0.0
         return ProgramInfeasible(
-            f"running time {asked:.0f} s is below the minimum {t_min:.1f} s for this line and "
+            f"running time {asked:.1f} s is below the minimum {t_min:.1f} s for this line and "
             "train: ask for at least the minimum",
             InfeasibleKind.running_time,
             t_min,
         )
+    setup = None
+    if request.options.model is ModelKind.adhesion:
+        guide = 0.7 * mesh.speed_limit_mps
+        setup = _adhesion_setup(mesh, train, boxes, request, guide, np.zeros(mesh.n))
     from_rest = Boundary(0.0, boundary.end_speed_mps, None)
     try:
         solve_direct(_build(mesh, train, from_rest, setup), time_limit_s=time_limit_s)
@@ -325,6 +385,34 @@ def _refine(
     return setup, sol
 
 
+def _bind_timetable(
+    mesh: Mesh,
+    train: TrainModel,
+    boundary: Boundary,
+    setup: AdhesionSetup | None,
+    sol: Solution,
+    clock: _Clock,
+    time_limit_s: float,
+) -> tuple[Boundary, Solution]:
+    """Re-solve at the plan's own arrival time when the timetable has slack.
+
+    With time to spare (a run that starts or ends at speed), nothing holds u at √b: a lower u
+    lowers the B·v drag and loosens the falling traction lines. The energy-optimal run then
+    arrives early; fixing the running time to that arrival makes the time cone bind again.
+    """
+    for _ in range(BIND_MAX_SOLVES):
+        if boundary.running_time_s is None:
+            break
+        tight = np.max(np.abs(sol.u**2 - sol.b)) / max(float(sol.b.max()), 1e-9)
+        v = np.sqrt(np.maximum(sol.b, 0))
+        arrival = float(np.sum(2 * mesh.segment_m / np.maximum(v[:-1] + v[1:], 1e-9)))
+        if tight < TIGHTNESS_TOL or arrival >= boundary.running_time_s:
+            break
+        boundary = replace(boundary, running_time_s=arrival)
+        sol = clock.run(_build(mesh, train, boundary, setup), time_limit_s)
+    return boundary, sol
+
+
 def plan(
     request: PlanRequest,
     *,
@@ -361,19 +449,16 @@ def plan(
     try:
         if o.model is ModelKind.conventional:
             sol = clock.run(_build(mesh, train, boundary, None), time_limit_s)
+            boundary, sol = _bind_timetable(mesh, train, boundary, None, sol, clock, time_limit_s)
         else:
             boxes = _mode_boxes(mesh, train, o.safety_factor, cache)
-            speed, force = _guide(request, train, mesh, boundary, clock, time_limit_s)
-            setup = _adhesion_setup(mesh, train, boxes, request, speed, force)
-            sol = clock.run(_build(mesh, train, boundary, setup), time_limit_s)
+            setup, sol = _adhesion_solve(request, train, mesh, boundary, boxes, clock, time_limit_s)
+            boundary, sol = _bind_timetable(mesh, train, boundary, setup, sol, clock, time_limit_s)
             if o.accuracy is Accuracy.refined:
                 setup, sol = _refine(mesh, train, boundary, setup, sol, clock, time_limit_s)
             err = _mccormick_error(mesh, train, setup, sol)
     except Infeasible:
-        if setup is None and o.model is ModelKind.adhesion:
-            guide = 0.7 * mesh.speed_limit_mps
-            setup = _adhesion_setup(mesh, train, boxes, request, guide, np.zeros(mesh.n))
-        raise _diagnose(request, train, mesh, boundary, setup, time_limit_s) from None
+        raise _diagnose(request, train, mesh, boundary, boxes, time_limit_s) from None
 
     loss = creep_loss_j(mesh, setup, sol)
     checks = run_checks(
@@ -454,17 +539,9 @@ def minimum_running_time(
     time_limit_s: float = DEFAULT_TIME_LIMIT_S,
     cache: BoundsCache = DEFAULT_CACHE,
 ) -> float:
-    """The shortest running time (s) the line and train allow under the request's model."""
-    train = TrainModel.from_spec(request.train_spec)
-    mesh = _mesh(request, train, 0.0)
-    boundary = _boundary(request, RunStart(), None)
-    setup = None
-    if request.options.model is ModelKind.adhesion:
-        boxes = _mode_boxes(mesh, train, request.options.safety_factor, cache)
-        guide = 0.8 * mesh.speed_limit_mps
-        setup = _adhesion_setup(mesh, train, boxes, request, guide, np.zeros(mesh.n))
-    try:
-        sol = solve_direct(_build(mesh, train, boundary, setup), time_limit_s=time_limit_s)
-    except Infeasible:
-        raise _diagnose(request, train, mesh, boundary, setup, time_limit_s) from None
-    return float(sol.tau.sum())
+    """The shortest running time (s) the line and train allow under the request's model.
+
+    The adhesion model takes its ψ tangents from a conventional minimum-time solve, as `plan`.
+    """
+    out = plan(request, time_limit_s=time_limit_s, cache=cache, minimum_time=True)
+    return out.response.running_time_s

@@ -43,10 +43,23 @@ def _square_le(prog: ConicProgram, x: Affine, y: Affine) -> None:
     prog.soc(y + 1.0, 2.0 * x, y - 1.0)
 
 
+OVERSPEED_WEIGHT = 1e4
+"""Objective weight of speed-limit excess (scaled b) when the limits are soft: dominates time."""
+
+
 def build_direct(
-    mesh: Mesh, train: TrainModel, boundary: Boundary, adhesion: AdhesionSetup | None = None
+    mesh: Mesh,
+    train: TrainModel,
+    boundary: Boundary,
+    adhesion: AdhesionSetup | None = None,
+    *,
+    soft_speed_limits: bool = False,
 ) -> DirectProblem:
-    """The conventional SOCP (adhesion None) or the adhesion-aware one; see `solver.models`."""
+    """The conventional SOCP (adhesion None) or the adhesion-aware one; see `solver.models`.
+
+    `soft_speed_limits` lets node speeds exceed their limits at a dominant cost: the plan then
+    brakes as hard as the train allows for a limit it can no longer meet.
+    """
     started = time.perf_counter()
     n = mesh.n
     d = mesh.segment_m / L0
@@ -63,7 +76,14 @@ def build_direct(
     db = b[1:] - b[:-1]
 
     lim = mesh.node_limit_mps[1:-1] / V0
-    p.le(b_in - lim**2)
+    overspeed = Affine.constant(0.0, 1)
+    if soft_speed_limits:
+        excess = p.var(n - 1)
+        p.le(-excess)
+        p.le(b_in - lim**2 - excess)
+        overspeed = (excess * mesh.segment_m[1:] / mesh.segment_m.mean()).sum() * OVERSPEED_WEIGHT
+    else:
+        p.le(b_in - lim**2)
     p.le(-u_in)
     p.le(-tau)
     _square_le(p, u_in, b_in)
@@ -111,10 +131,10 @@ def build_direct(
     p.le((motor_work + loss) / spec.traction_efficiency - e)
     p.le(motor_work * spec.regen_efficiency + loss - e)
     if boundary.running_time_s is None:
-        p.minimize(tau.sum() + e.sum() * MIN_TIME_ENERGY_WEIGHT)
+        p.minimize(tau.sum() + e.sum() * MIN_TIME_ENERGY_WEIGHT + overspeed)
     else:
         aux = spec.auxiliary_power_w * T0 / E0
-        p.minimize(e.sum() + tau.sum() * aux + penalty)
+        p.minimize(e.sum() + tau.sum() * aux + penalty + overspeed)
     problem = DirectProblem(p, handles, mesh)
     problem.build_s = time.perf_counter() - started
     return problem

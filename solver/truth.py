@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from schemas.plan import PlanRequest
-from solver.adhesion import PSI_C1, PSI_C2, PSI_C3, creep_curve
+from solver.adhesion import PSI_C1, PSI_C2, PSI_C3, creep_curve, creep_for_force
 from solver.models import E0, F0, L0, T0, V0
 from solver.planner import PlanOutcome
 from solver.train import G, TrainModel
@@ -51,6 +51,8 @@ class TruthResult:
     """The convex plan's own energy (kWh)."""
     warm_energy_truth_kwh: float
     """The convex plan's motor force priced with the creep the true law needs (kWh)."""
+    warm_energy_truth_k_kwh: float
+    """The same with the creep of the law as the non-convex model uses it (with k) (kWh)."""
     warm_slip_segments: int
     """Segments of the convex plan whose rail force the true law cannot carry (priced at peak)."""
 
@@ -65,9 +67,13 @@ def motor_energy_j(train: TrainModel, work_j: np.ndarray, rim_over_speed: np.nda
     return np.maximum(shaft / s.traction_efficiency, s.regen_efficiency * shaft)
 
 
-def convex_energy_in_truth_terms(request: PlanRequest, warm: PlanOutcome) -> tuple[float, int]:
-    """A convex plan's energy (kWh) from its F_m, with the creep the true law needs for f_ele.
+def convex_energy_in_truth_terms(
+    request: PlanRequest, warm: PlanOutcome, *, with_safety_factor: bool = False
+) -> tuple[float, int]:
+    """A convex plan's energy (kWh) from its F_m, priced with the creep the true law needs.
 
+    By default the creep is the response's `creep_speed_mps`, γ⁻¹(f_ele / (W g ψ)) without k;
+    `with_safety_factor` uses γ⁻¹(f_ele / (k W g ψ)), the creep of the non-convex model's law.
     Returns the energy and the number of segments where the law cannot carry the force (slip);
     those are priced at the mode's peak creep.
     """
@@ -75,9 +81,13 @@ def convex_energy_in_truth_terms(request: PlanRequest, warm: PlanOutcome) -> tup
     mesh, sol = warm.mesh, warm.solution
     v = np.sqrt(np.maximum(sol.b, 0.0))
     vbar = np.maximum((v[:-1] + v[1:]) / 2, 1e-9)
-    creep = np.array(
-        [np.nan if c is None else c for c in warm.response.profile.segments.creep_speed_mps]
-    )
+    if with_safety_factor:
+        rms = np.sqrt(np.maximum((sol.b[:-1] + sol.b[1:]) / 2, 0.0))
+        axle = request.options.safety_factor * train.powered_mass_kg * G
+        creep = creep_for_force(sol.adhesion_force_n, rms, mesh.conditions, axle)
+    else:
+        segments = warm.response.profile.segments
+        creep = np.array([np.nan if c is None else c for c in segments.creep_speed_mps])
     slip = np.isnan(creep)
     peak = np.array([creep_curve(c).peak_creep_mps for c in mesh.conditions])
     creep = np.where(slip, np.sign(sol.adhesion_force_n) * peak, creep)
@@ -241,10 +251,12 @@ def solve_nonconvex(
     parts = np.split(xs, np.cumsum([n - 1, n - 1, n, n, n, n]))
     v_s = np.r_[v_start, parts[0], v_end] * V0
     dl_s = np.r_[0.0, parts[1], 0.0]
-    tau_s, fm_s, fel_s, fmec_s, e_s = (p * s for p, s in zip(parts[2:], (T0, F0, F0, F0, E0)))
+    scales = (T0, F0, F0, F0, E0)
+    tau_s, fm_s, fel_s, fmec_s, e_s = (p * s for p, s in zip(parts[2:], scales, strict=True))
     accel = np.diff(v_s**2) / (2 * mesh.segment_m)
     excess = fel_s - fm_s - train.wheel_mass_equivalent_kg * np.maximum(0.0, -accel)
     warm_truth, slips = convex_energy_in_truth_terms(request, warm)
+    warm_truth_k, _ = convex_energy_in_truth_terms(request, warm, with_safety_factor=True)
     return TruthResult(
         energy_kwh=float((e_s.sum() + spec.auxiliary_power_w * tau_s.sum()) / J_PER_KWH),
         status=str(stats.get("return_status", "")),
@@ -262,5 +274,6 @@ def solve_nonconvex(
         energy_j=e_s,
         warm_energy_kwh=float(warm.response.energy_kwh),
         warm_energy_truth_kwh=warm_truth,
+        warm_energy_truth_k_kwh=warm_truth_k,
         warm_slip_segments=slips,
     )

@@ -1,0 +1,312 @@
+"""Command line: plan a run, its minimum running time, TTOBench import, the HTTP service.
+
+Exit codes: 0 ok; 1 any other error (also a plan that fails its checks); 2 invalid input;
+3 infeasible (no plan exists); 4 solver failure or time limit.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from pydantic import ValidationError
+
+from schemas.plan import ModelKind, PlanRequest, PlanResponse
+from solver.errors import DataError, NumericalSolverError, ProgramInfeasible, SolverTimeLimitError
+
+EXIT_OK = 0
+EXIT_ERROR = 1
+EXIT_INVALID = 2
+EXIT_INFEASIBLE = 3
+EXIT_SOLVER = 4
+
+EXAMPLES_DIR = Path(__file__).resolve().parents[1] / "examples"
+DEFAULT_REQUEST = EXAMPLES_DIR / "line_100km_wet.json"
+
+
+class InputError(Exception):
+    """A file the user named cannot be read or written."""
+
+
+def _read_text(path: Path) -> str:
+    try:
+        return path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise InputError(f"cannot read {path}: {exc.strerror or exc}") from exc
+
+
+def _write_text(path: Path, text: str) -> None:
+    try:
+        path.write_text(text, encoding="utf-8")
+    except OSError as exc:
+        raise InputError(f"cannot write {path}: {exc.strerror or exc}") from exc
+
+
+def _read_json(path: Path) -> Any:
+    text = _read_text(path)
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise InputError(
+            f"invalid JSON in {path}: {exc.msg} at line {exc.lineno} column {exc.colno}"
+        ) from exc
+
+
+def _read_request(path: Path) -> PlanRequest:
+    text = _read_text(path)
+    try:
+        return PlanRequest.model_validate_json(text)
+    except ValidationError as exc:
+        raise InputError(f"invalid request in {path}: {validation_summary(exc)}") from exc
+
+
+def _loc(loc: tuple[int | str, ...]) -> str:
+    out = ""
+    for part in loc:
+        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
+    return out
+
+
+def validation_summary(exc: ValidationError) -> str:
+    """The first error as `field.path: message`, plus `(+N more)`."""
+    errors = exc.errors(include_url=False)
+    if not errors:
+        return str(exc)
+    first = errors[0]
+    msg = str(first["msg"]).removeprefix("Value error, ")
+    where = _loc(tuple(first["loc"]))
+    more = f" (+{len(errors) - 1} more)" if len(errors) > 1 else ""
+    return f"{where}: {msg}{more}" if where else f"{msg}{more}"
+
+
+def _min_adhesion_margin(response: PlanResponse) -> tuple[float, float, str]:
+    """min over segments of 1 − |adhesion force| / adhesion limit, with its position (m, mode)."""
+    seg = response.profile.segments
+    best = (math.inf, 0.0, "dry")
+    for k, (force, limit) in enumerate(
+        zip(seg.adhesion_force_n, seg.adhesion_limit_n, strict=True)
+    ):
+        margin = 1.0 - abs(force) / limit if limit > 0 else -math.inf
+        if margin < best[0]:
+            mid = 0.5 * (seg.start_m[k] + seg.end_m[k])
+            best = (margin, mid, seg.rail_condition[k].value)
+    return best
+
+
+def format_summary(response: PlanResponse) -> str:
+    """A short human summary of a plan (kWh, s, m/s, ms)."""
+    r = response
+    seg = r.profile.segments
+    rows: list[tuple[str, str]] = [
+        (
+            "energy",
+            f"{r.energy_kwh:.1f} kWh net = {r.traction_energy_kwh:.1f} traction "
+            f"- {r.regenerated_energy_kwh:.1f} regenerated + {r.auxiliary_energy_kwh:.1f} "
+            f"auxiliary (creep loss {r.creep_loss_kwh:.2f} kWh)",
+        ),
+        ("running time", f"{r.running_time_s:.1f} s over {r.segments} segments"),
+    ]
+    if r.model is ModelKind.adhesion:
+        true_creep = [abs(c) for c in seg.creep_speed_mps if c is not None]
+        beyond = len(seg.creep_speed_mps) - len(true_creep)
+        text = f"{max(true_creep, default=0.0):.3f} m/s true law, "
+        text += f"{max((abs(c) for c in seg.creep_speed_model_mps), default=0.0):.3f} m/s model"
+        if beyond:
+            text += f"; {beyond} segments beyond the adhesion peak"
+        rows.append(("max creep speed", text))
+    else:
+        rows.append(("max creep speed", "0 m/s (conventional model: no creep)"))
+    margin, where_m, cond = _min_adhesion_margin(r)
+    rows.append(("min adhesion margin", f"{margin:.3f} at km {where_m / 1e3:.2f} ({cond})"))
+    if r.adhesion_accuracy is not None:
+        a = r.adhesion_accuracy
+        rows.append(
+            (
+                "envelope error",
+                f"err_ave {a.err_ave:.2%}, err_max {a.err_max:.2%}, {a.solves} solves",
+            )
+        )
+    rows.append(("checks", "all enforced passed" if r.checks_passed else "FAILED"))
+    checks = []
+    for c in r.checks:
+        verdict = "pass" if c.passed else "FAIL"
+        note = "" if c.enforced else " (reported only)"
+        checks.append(f"  {verdict}  {c.name:<28} {c.value:11.3g} <= {c.limit:.3g}{note}")
+    t = r.timings_ms
+    tail = [
+        ("advice", f"{len(r.advice)} lines"),
+        ("timings", f"build {t.build:.0f} ms, solve {t.solve:.0f} ms, total {t.total:.0f} ms"),
+        ("status", f"{r.status.value} (plan {r.plan_id})"),
+        ("model", f"{r.model.value}, accuracy {r.accuracy.value}, wheelset {r.wheelset.value}"),
+        *(("warning", w) for w in r.warnings),
+    ]
+    lines = [f"{k:<20}{v}" for k, v in rows] + checks + [f"{k:<20}{v}" for k, v in tail]
+    return "\n".join(lines)
+
+
+def _cmd_plan(args: argparse.Namespace) -> int:
+    from solver.planner import plan
+
+    path = Path(args.request) if args.request else DEFAULT_REQUEST
+    request = _read_request(path)
+    response = plan(request).response
+    print(format_summary(response))
+    if args.output:
+        _write_text(Path(args.output), response.model_dump_json(indent=2) + "\n")
+    if args.plot:
+        from service.plot import plot_plan
+
+        plot_plan(response, Path(args.plot))
+    if not response.checks_passed:
+        failed = [c.name for c in response.checks if c.enforced and not c.passed]
+        _error(f"the plan fails its checks: {', '.join(failed)}")
+        return EXIT_ERROR
+    return EXIT_OK
+
+
+def _cmd_min_time(args: argparse.Namespace) -> int:
+    from solver.planner import minimum_running_time
+
+    request = _read_request(Path(args.request))
+    # Rounded up, so that asking for the printed time is feasible.
+    print(f"{math.ceil(minimum_running_time(request) * 10) / 10:.1f}")
+    return EXIT_OK
+
+
+def _cmd_from_ttobench(args: argparse.Namespace) -> int:
+    from solver.ttobench import request_from_ttobench
+
+    track, train = _read_json(Path(args.track)), _read_json(Path(args.train))
+    try:
+        request = request_from_ttobench(
+            track,
+            train,
+            args.running_time_s,
+            from_stop=args.from_stop,
+            to_stop=args.to_stop,
+            start_speed_kmh=args.start_speed_kmh,
+            end_speed_kmh=args.end_speed_kmh,
+        )
+    except (ValidationError, DataError):
+        raise
+    except ValueError as exc:  # the converter names what is wrong with the files
+        raise InputError(f"invalid TTOBench input: {exc}") from exc
+    print(request.model_dump_json(indent=2))
+    return EXIT_OK
+
+
+def _cmd_serve(args: argparse.Namespace) -> int:
+    from service.server import serve
+
+    serve()
+    return EXIT_OK
+
+
+def _cmd_openapi(args: argparse.Namespace) -> int:
+    from service.server import export_openapi
+
+    if args.output:
+        export_openapi(Path(args.output))
+        return EXIT_OK
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "openapi.json"
+        export_openapi(path)
+        sys.stdout.write(path.read_text(encoding="utf-8"))
+    return EXIT_OK
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The `eetc` argument parser."""
+    parser = argparse.ArgumentParser(
+        prog="eetc",
+        description="Energy-optimal, adhesion-aware train trajectories for a Driver Advisory "
+        "System.",
+        epilog="exit codes: 0 ok, 1 other error (or a plan failing its checks), 2 invalid input, "
+        "3 infeasible, 4 solver failure or time limit",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("plan", help="plan a run and print a summary")
+    p.add_argument(
+        "request",
+        nargs="?",
+        metavar="REQUEST.json",
+        help=f"PlanRequest JSON (default: the bundled {DEFAULT_REQUEST.name})",
+    )
+    p.add_argument("-o", "--output", metavar="RESPONSE.json", help="write the PlanResponse JSON")
+    p.add_argument("--plot", metavar="PLOT.png", help="write a figure (needs the plot extra)")
+    p.set_defaults(handler=_cmd_plan)
+
+    p = sub.add_parser("min-time", help="print the minimum running time (s)")
+    p.add_argument("request", metavar="REQUEST.json", help="PlanRequest JSON")
+    p.set_defaults(handler=_cmd_min_time)
+
+    p = sub.add_parser("from-ttobench", help="print a PlanRequest JSON from TTOBench files")
+    p.add_argument("--track", required=True, metavar="T.json", help="TTOBench track JSON")
+    p.add_argument("--train", required=True, metavar="TRAIN.json", help="TTOBench train JSON")
+    p.add_argument("--running-time-s", required=True, type=float, metavar="S")
+    p.add_argument("--from-stop", type=int, default=0, metavar="I", help="stop index (default 0)")
+    p.add_argument("--to-stop", type=int, default=-1, metavar="J", help="stop index (default -1)")
+    p.add_argument("--start-speed-kmh", type=float, default=0.0, metavar="V")
+    p.add_argument("--end-speed-kmh", type=float, default=0.0, metavar="V")
+    p.set_defaults(handler=_cmd_from_ttobench)
+
+    p = sub.add_parser("serve", help="run the HTTP service (settings from the environment)")
+    p.set_defaults(handler=_cmd_serve)
+
+    p = sub.add_parser("openapi", help="write the OpenAPI spec (stdout without -o)")
+    p.add_argument("-o", "--output", metavar="PATH", help="file to write")
+    p.set_defaults(handler=_cmd_openapi)
+    return parser
+
+
+def _error(message: str) -> None:
+    print(f"eetc: error: {' '.join(message.split())}", file=sys.stderr)
+
+
+def _run(handler: Callable[[argparse.Namespace], int], args: argparse.Namespace) -> int:
+    try:
+        return handler(args)
+    except InputError as exc:
+        _error(str(exc))
+        return EXIT_INVALID
+    except ValidationError as exc:
+        _error(f"invalid input: {validation_summary(exc)}")
+        return EXIT_INVALID
+    except DataError as exc:
+        _error(f"invalid input: {exc.field}: {exc}" if exc.field else f"invalid input: {exc}")
+        return EXIT_INVALID
+    except ProgramInfeasible as exc:
+        _error(f"infeasible: {exc}")
+        return EXIT_INFEASIBLE
+    except SolverTimeLimitError as exc:
+        _error(f"solver time limit: {exc}")
+        return EXIT_SOLVER
+    except NumericalSolverError as exc:
+        _error(f"solver failure: {exc}")
+        return EXIT_SOLVER
+    except Exception as exc:
+        _error(f"{type(exc).__name__}: {exc}")
+        return EXIT_ERROR
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run `eetc` with `argv` (default: the process arguments); returns the exit code."""
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # argparse exits on --help (0) and on usage errors (2)
+        if exc.code is None:
+            return EXIT_OK
+        return exc.code if isinstance(exc.code, int) else EXIT_INVALID
+    return _run(args.handler, args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

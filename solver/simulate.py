@@ -1,0 +1,409 @@
+"""Closed-loop time-domain simulation of a plan on the actual rail (MODEL.md §6).
+
+State: position s, body speed v, creep vs = w − v (w the powered wheelsets' rim speed). Fixed step h:
+
+- body      `M dv/dt = f_ele + f_T − davis(v) − M g i(s)/1000` (i: gradient + curve equivalent, ‰);
+- wheelset  `(J_w/R_w²) dw/dt = F_p − f_ele`, F_p the applied powered-axle force (motor + its share
+  of the pneumatic brake);
+- contact   `f_ele = ψ(v) γ̃(vs; mode(s)) W g`: the TRUE law (no safety factor) of the actual rail
+  condition at the train's position.
+
+γ̃ adds a sliding-friction floor the law lacks (γ → 0 at large creep, so a slipping wheel would never
+grip again): beyond the peak creep γ̃ = sign(vs) max(γ(|vs|), 0.4 γ_peak).
+
+The wheelset is stiff (creep time constant ≈ 10 ms): vs is stepped by backward Euler, solved with a
+bracketed Newton iteration (g(x) = x − A + B f(x) is strictly increasing for h ≤ 10 ms, so the root is
+unique); the body is then stepped with the implicit rail force and explicit resistances, and
+w = v + vs, which keeps the discrete energy balance exact:
+motor work = Δ(½ M v²) + Δ(½ m_w w²) + creep energy + resistance and brake work.
+
+Driver: feed-forward of the plan's segment forces (motor + mechanical) at the current position plus
+PI feedback on v_ref(s) − v (v_ref: the plan's v² interpolated linearly in position), clipped to the
+traction / regen envelope at the wheel (motor) speed; the rest of a braking demand goes to the
+pneumatic brake (≤ F_mb_max). The pneumatic brake acts on all axles: the non-powered axles
+(mass M − W) carry it first, within their true adhesion ψ γ_peak (M − W) g (ideal wheel-slide
+protection, no creep state); any excess brakes the powered wheelsets and enters their creep balance.
+
+Anti-slip (switchable): the controller sees vs `detection_delay_s` late; when the seen |vs| exceeds
+the detection creep it applies `torque_fraction` of the powered-axle demand until the seen |vs| falls
+below the restore creep; the PI integrator is frozen meanwhile.
+
+Energy: traction ∫ max(F_m w, 0)/η_tr dt, regenerated ∫ η_rb max(−F_m w, 0) dt, creep ∫ f_ele vs dt.
+Slip: |vs| above the curve's peak creep (time, rising edges).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from schemas.line import RailConditionSpan
+from schemas.plan import PlanRequest, PlanResponse
+from schemas.simulate import AntiSlipOptions, SimulateResponse, SimulationSeries
+from solver.adhesion import PSI_C1, PSI_C2, PSI_C3, creep_curve
+from solver.mesh import CURVE_RESISTANCE_PERMILLE_M, condition_at
+from solver.train import G, TrainModel
+
+SLIDING_FLOOR_SHARE = 0.4
+"""Sliding-friction floor: beyond the peak creep γ never falls below this share of the peak."""
+PI_BANDWIDTH_PER_S = 0.2
+"""Proportional gain of the driver's speed loop as a share of M_eff per second: Kp = 0.2 M_eff."""
+PI_INTEGRAL_PER_S = 0.05
+"""Integral gain relative to Kp (1/s): Ki = 0.05 Kp."""
+TIMEOUT_FACTOR = 1.5
+"""The run is cut at this multiple of the plan's running time."""
+ENVELOPE_GRID_MPS = 0.01
+"""Speed step of the precomputed motor-envelope tables (m/s)."""
+NEWTON_TOL_MPS = 1e-10
+NEWTON_MAX_ITER = 30
+_PSI_NORM = PSI_C1 + PSI_C2 / PSI_C3
+
+
+def _gradient_table(request: PlanRequest, x0: float) -> tuple[list[float], list[float]]:
+    """Breakpoints (m) and gradient incl. curve equivalent (‰) holding from each breakpoint on."""
+    line = request.line
+    g_starts = np.array([g.start_m for g in line.gradients] or [0.0])
+    g_vals = np.array([g.gradient_permille for g in line.gradients] or [0.0])
+    c_starts = np.array([c.start_m for c in line.curves] or [0.0])
+    c_vals = np.array(
+        [CURVE_RESISTANCE_PERMILLE_M / c.radius_m if c.radius_m else 0.0 for c in line.curves]
+        or [0.0]
+    )
+    bps = np.unique(np.r_[g_starts, c_starts, x0])
+    gi = np.clip(np.searchsorted(g_starts, bps, side="right") - 1, 0, len(g_vals) - 1)
+    ci = np.clip(np.searchsorted(c_starts, bps, side="right") - 1, 0, len(c_vals) - 1)
+    vals = g_vals[gi] + c_vals[ci]
+    return [*bps.tolist(), math.inf], vals.tolist()
+
+
+def _condition_table(
+    spans: list[RailConditionSpan], x0: float, length_m: float
+) -> tuple[list[float], list]:
+    """Breakpoints (m) and the rail condition holding from each breakpoint on."""
+    edges = [x0] + [p for s in spans for p in (s.start_m, s.end_m) if x0 < p < length_m]
+    bps = np.unique(np.asarray(edges, float))
+    return [*bps.tolist(), math.inf], list(condition_at(spans, bps))
+
+
+def simulate(
+    request: PlanRequest,
+    plan: PlanResponse,
+    rail_conditions: list[RailConditionSpan] | None = None,
+    *,
+    anti_slip: bool = True,
+    options: AntiSlipOptions | None = None,
+    step_s: float = 0.01,
+    sample_s: float = 1.0,
+    kp_n_per_mps: float | None = None,
+    ki_n_per_m: float | None = None,
+) -> SimulateResponse:
+    """Track `plan` in time on `rail_conditions` (None: the request's); see the module docstring.
+
+    `step_s` ≤ 0.01 s (the creep is stiff); series sampled every `sample_s` plus the final state.
+    Gains default to Kp = 0.2 M_eff N/(m/s), Ki = 0.05 Kp N/m.
+    """
+    started = time.perf_counter()
+    if not 0 < step_s <= 0.01:
+        raise ValueError(f"step_s = {step_s:g} s: give a step in (0, 0.01] s (the creep is stiff)")
+    options = options or AntiSlipOptions()
+    spans = list(request.rail_conditions if rail_conditions is None else rail_conditions)
+    train = TrainModel.from_spec(request.train_spec)
+    spec = train.spec
+    h = float(step_s)
+
+    # --- constants -------------------------------------------------------------------------
+    mass = train.mass_kg
+    m_w = train.wheel_mass_equivalent_kg
+    if m_w <= 0:
+        raise ValueError("the train has no wheelset inertia: give wheel_inertia_kg_m2 > 0")
+    wg = train.powered_mass_kg * G
+    trailer_g = (train.mass_kg - train.powered_mass_kg) * G
+    kp = PI_BANDWIDTH_PER_S * train.effective_mass_kg if kp_n_per_mps is None else kp_n_per_mps
+    ki = PI_INTEGRAL_PER_S * kp if ki_n_per_m is None else ki_n_per_m
+    da, db, dc = spec.davis_a_n, spec.davis_b_n_per_mps, spec.davis_c_n_per_mps2
+    eta_tr, eta_rb = spec.traction_efficiency, spec.regen_efficiency
+    f_mb_max = spec.max_mechanical_brake_force_n
+    aux_w = spec.auxiliary_power_w
+    inv_m = 1.0 / mass
+    inv_mw = 1.0 / m_w
+    b_coef = h * (inv_mw + inv_m)
+    mg_permille = mass * G / 1000.0
+
+    # --- plan tables (position domain) -----------------------------------------------------
+    nodes = plan.profile.nodes
+    seg = plan.profile.segments
+    xn = [float(x) for x in nodes.position_m]
+    bn = [float(v) ** 2 for v in nodes.speed_mps]
+    n_seg = len(xn) - 1
+    ff = [
+        float(fm) + float(fb)
+        for fm, fb in zip(seg.motor_force_n, seg.mechanical_brake_force_n, strict=True)
+    ]
+    x0, x_end = xn[0], xn[-1]
+    xn_next = [*xn[1:-1], math.inf]
+    inv_dx = [1.0 / (xn[i + 1] - xn[i]) for i in range(n_seg)]
+    gbp, gval = _gradient_table(request, x0)
+    cbp, conds = _condition_table(spans, x0, request.line.length_m)
+    curves = [creep_curve(c) for c in conds]
+    c_ca = [c.ca for c in curves]
+    c_cb = [c.cb for c in curves]
+    c_cc = [c.cc for c in curves]
+    c_cd = [c.cd for c in curves]
+    c_peak = [c.peak for c in curves]
+    c_peak_creep = [c.peak_creep_mps for c in curves]
+    c_floor = [SLIDING_FLOOR_SHARE * c.peak for c in curves]
+    detect = [
+        options.detect_creep_mps if options.detect_creep_mps is not None else c.peak_creep_mps
+        for c in curves
+    ]
+    restore = [
+        options.restore_creep_mps if options.restore_creep_mps is not None else 0.5 * d
+        for d in detect
+    ]
+    cut_share = options.torque_fraction
+
+    # Motor envelopes at the wheel (motor) speed, tabulated.
+    v_top = 1.6 * max(train.max_speed_mps, max(math.sqrt(b) for b in bn)) + 5.0
+    grid = np.arange(0.0, v_top + 2 * ENVELOPE_GRID_MPS, ENVELOPE_GRID_MPS)
+    tr_tab = train.traction.limit(grid).tolist()
+    rb_tab = train.regen.limit(grid).tolist()
+    inv_dv = 1.0 / ENVELOPE_GRID_MPS
+    n_tab = len(grid) - 2
+
+    # --- state -----------------------------------------------------------------------------
+    t_limit = TIMEOUT_FACTOR * plan.running_time_s
+    s = x0
+    v = math.sqrt(bn[0])
+    vs = 0.0
+    w = v
+    t = 0.0
+    integ = 0.0
+    i = j = k = 0
+    exp = math.exp
+    sqrt = math.sqrt
+
+    n_delay = round(options.detection_delay_s / h)
+    delay_buf = [0.0] * max(n_delay, 1)
+    p_buf = 0
+    cut = False
+
+    e_tr = e_rb = e_creep = e_mech = 0.0
+    slip_time = 0.0
+    slip_events = 0
+    slipping = False
+    cut_time = 0.0
+    max_creep = 0.0
+    steps = 0
+    reached = False
+    arrival = t_limit
+
+    every = max(1, round(sample_s / h))
+    ser: dict[str, list[float]] = {
+        k_: []
+        for k_ in (
+            "t_s",
+            "position_m",
+            "speed_mps",
+            "reference_speed_mps",
+            "wheel_speed_mps",
+            "creep_speed_mps",
+            "motor_force_n",
+            "adhesion_force_n",
+            "mechanical_brake_force_n",
+        )
+    }
+
+    def record(v_ref: float, f_mot: float, f_adh: float, f_mec: float) -> None:
+        ser["t_s"].append(t)
+        ser["position_m"].append(s)
+        ser["speed_mps"].append(v)
+        ser["reference_speed_mps"].append(v_ref)
+        ser["wheel_speed_mps"].append(w)
+        ser["creep_speed_mps"].append(vs)
+        ser["motor_force_n"].append(f_mot)
+        ser["adhesion_force_n"].append(f_adh)
+        ser["mechanical_brake_force_n"].append(f_mec)
+
+    f_adh = 0.0
+    v_ref = v
+    f_mot = f_mec = 0.0
+    while True:
+        # Position lookups: pointers only move forward.
+        while s >= xn_next[i]:
+            i += 1
+        while s >= gbp[j + 1]:
+            j += 1
+        while s >= cbp[k + 1]:
+            k += 1
+        b_ref = bn[i] + (s - xn[i]) * inv_dx[i] * (bn[i + 1] - bn[i])
+        v_ref = sqrt(b_ref) if b_ref > 0.0 else 0.0
+
+        # Driver: feed-forward + PI, split into electric (envelope at w) and pneumatic.
+        err = v_ref - v
+        demand = ff[i] + kp * err + ki * integ
+        wi = w * inv_dv if w > 0.0 else 0.0
+        ix = int(wi)
+        if ix >= n_tab:
+            ix, fr = n_tab, 0.0
+        else:
+            fr = wi - ix
+        tr = tr_tab[ix] + fr * (tr_tab[ix + 1] - tr_tab[ix])
+        rb = rb_tab[ix] + fr * (rb_tab[ix + 1] - rb_tab[ix])
+        if demand > tr:
+            f_e, f_b = tr, 0.0
+        elif demand < -rb:
+            f_e = -rb
+            f_b = demand + rb
+            if f_b < -f_mb_max:
+                f_b = -f_mb_max
+        else:
+            f_e, f_b = demand, 0.0
+        saturated = demand > tr or demand < -rb - f_mb_max
+
+        # Adhesion at the current speed and rail condition.
+        psi_v = (PSI_C1 + PSI_C2 / (PSI_C3 + 3.6 * v)) / _PSI_NORM
+        ca, cb, cc, cd = c_ca[k], c_cb[k], c_cc[k], c_cd[k]
+        pk_creep, floor = c_peak_creep[k], c_floor[k]
+        f_scale = psi_v * wg
+
+        # Pneumatic brake: non-powered axles first, within their adhesion; the rest on powered.
+        f_t = f_b
+        cap_t = psi_v * c_peak[k] * trailer_g
+        if f_t < -cap_t:
+            f_t = -cap_t
+        f_bp = f_b - f_t
+
+        # Anti-slip on the delayed creep.
+        if anti_slip:
+            if n_delay:
+                seen = delay_buf[p_buf]
+                delay_buf[p_buf] = vs
+                p_buf = p_buf + 1 if p_buf + 1 < n_delay else 0
+            else:
+                seen = vs
+            a_seen = seen if seen >= 0.0 else -seen
+            if cut:
+                if a_seen < restore[k]:
+                    cut = False
+            elif a_seen > detect[k]:
+                cut = True
+        if cut:
+            f_mot = f_e * cut_share
+            f_bp *= cut_share
+            cut_time += h
+        else:
+            f_mot = f_e
+        f_p = f_mot + f_bp
+        if not (cut or saturated):
+            integ += err * h
+
+        # Backward Euler on vs: x − A + B f(x) = 0, f(x) = ψ W g γ̃(x).
+        resist = da + (db + dc * v) * v + mg_permille * gval[j]
+        a_c = vs + h * (f_p * inv_mw - (f_t - resist) * inv_m)
+        lo, hi = (0.0, a_c) if a_c >= 0.0 else (a_c, 0.0)
+        x = vs if lo <= vs <= hi else 0.5 * (lo + hi)
+        f_x = 0.0
+        for _ in range(NEWTON_MAX_ITER):
+            ax = x if x >= 0.0 else -x
+            e1 = cc * exp(-ca * ax)
+            e2 = cd * exp(-cb * ax)
+            gam = e1 - e2
+            dgam = cb * e2 - ca * e1
+            if ax > pk_creep and gam < floor:
+                gam, dgam = floor, 0.0
+            f_x = f_scale * (gam if x >= 0.0 else -gam)
+            gx = x - a_c + b_coef * f_x
+            if gx > 0.0:
+                hi = x
+            else:
+                lo = x
+            x_new = x - gx / (1.0 + b_coef * f_scale * dgam)
+            if not lo <= x_new <= hi:
+                x_new = 0.5 * (lo + hi)
+            if abs(x_new - x) < NEWTON_TOL_MPS:
+                x = x_new
+                break
+            x = x_new
+        vs_new = x
+        f_adh = f_x
+
+        # Body (explicit resistances, implicit rail force), then the wheel.
+        v_new = v + h * (f_adh + f_t - resist) * inv_m
+        if v_new < 0.0:  # held by the brakes / static friction: the train never runs back
+            v_new = 0.0
+        w_new = v_new + vs_new
+        if w_new < 0.0:  # a braked wheel locks, it does not turn backwards
+            w_new = 0.0
+            vs_new = -v_new
+        v_bar = 0.5 * (v + v_new)
+        w_bar = 0.5 * (w + w_new)
+        s_new = s + h * v_bar
+
+        work = f_mot * w_bar * h
+        if work > 0.0:
+            e_tr += work / eta_tr
+        else:
+            e_rb -= eta_rb * work
+        e_creep += f_adh * 0.5 * (vs + vs_new) * h
+        e_mech -= (f_t * v_bar + f_bp * w_bar) * h
+        f_mec = f_t + f_bp
+
+        a_vs = vs_new if vs_new >= 0.0 else -vs_new
+        if a_vs > max_creep:
+            max_creep = a_vs
+        if a_vs > pk_creep:
+            slip_time += h
+            if not slipping:
+                slip_events += 1
+                slipping = True
+        else:
+            slipping = False
+
+        steps += 1
+        if s_new >= x_end:
+            frac = (x_end - s) / (s_new - s)
+            arrival = t + frac * h
+            t = arrival
+            s, v, w, vs = x_end, v + frac * (v_new - v), w + frac * (w_new - w), vs_new
+            reached = True
+            break
+        t += h
+        s, v, w, vs = s_new, v_new, w_new, vs_new
+        if t >= t_limit:
+            break
+        if steps % every == 0:
+            record(v_ref, f_mot, f_adh, f_mec)
+
+    record(v_ref, f_mot, f_adh, f_mec)
+    warnings = []
+    if not reached:
+        warnings.append(
+            f"timed out: the train had not reached the line end after {t_limit:.0f} s "
+            f"({TIMEOUT_FACTOR:g} × the running time); stopped at {s:.0f} m"
+        )
+    e_aux = aux_w * t
+    return SimulateResponse(
+        plan_id=plan.plan_id,
+        energy_kwh=(e_tr - e_rb + e_aux) / 3.6e6,
+        traction_energy_kwh=e_tr / 3.6e6,
+        regenerated_energy_kwh=e_rb / 3.6e6,
+        auxiliary_energy_kwh=e_aux / 3.6e6,
+        creep_energy_kwh=e_creep / 3.6e6,
+        mechanical_brake_energy_kwh=e_mech / 3.6e6,
+        arrival_time_s=t,
+        delay_s=t - plan.running_time_s,
+        reached_end=reached,
+        end_speed_mps=v,
+        slip_time_s=slip_time,
+        slip_events=slip_events,
+        max_creep_speed_mps=max_creep,
+        anti_slip=anti_slip,
+        torque_cut_time_s=cut_time,
+        step_s=h,
+        steps=steps,
+        series=SimulationSeries(**ser),
+        warnings=warnings,
+        wall_time_ms=1e3 * (time.perf_counter() - started),
+    )
