@@ -230,7 +230,7 @@ def _adhesion_solve(
     except Infeasible:
         if boundary.running_time_s is None:
             raise
-    fastest_setup, fastest = _adhesion_solve(
+    _, fastest = _adhesion_solve(
         request, train, mesh, replace(boundary, running_time_s=None), boxes, clock, time_limit_s
     )
     if fastest.tau.sum() > boundary.running_time_s:
