@@ -13,6 +13,8 @@ import numpy as np
 
 from schemas.line import Line, RailCondition, RailConditionSpan
 
+GRADING = np.array([0.125, 0.25, 0.5])
+"""Where a graded end segment is split, as shares of its length from the standstill end."""
 CURVE_RESISTANCE_PERMILLE_M = 600.0
 """Curve resistance as an equivalent gradient: 600 / R ‰ for a radius R in m."""
 
@@ -79,10 +81,14 @@ def build_mesh(
     segment_length_m: float = 100.0,
     segments: int | None = None,
     start_m: float = 0.0,
+    grade_start: bool = False,
+    grade_end: bool = False,
 ) -> Mesh:
     """Mesh `[start_m, line.length_m]` with about `segments` segments (or `segment_length_m` each).
 
-    `segments`, when given, wins over `segment_length_m`.
+    `segments`, when given, wins over `segment_length_m`. `grade_start` / `grade_end` split the
+    first / last segment at 1/8, 1/4 and 1/2 of its length: near a standstill the speed changes by
+    a large share within one segment, and the power limit holds only at the segment's mean speed.
     """
     end_m = line.length_m
     span_m = end_m - start_m
@@ -108,6 +114,10 @@ def build_mesh(
         ]
         + [np.array([end_m])]
     )
+    if grade_start:
+        nodes = np.r_[nodes[0], nodes[0] + (nodes[1] - nodes[0]) * GRADING, nodes[1:]]
+    if grade_end:
+        nodes = np.r_[nodes[:-1], nodes[-1] - (nodes[-1] - nodes[-2]) * GRADING[::-1], nodes[-1]]
     mids = 0.5 * (nodes[:-1] + nodes[1:])
 
     limit_kmh = _step_values(

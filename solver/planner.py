@@ -41,6 +41,8 @@ except metadata.PackageNotFoundError:  # running from a source tree
 
 GUIDE_SEGMENT_M = 400.0
 """Segment length (m) of the cheap conventional pre-solve placing ψ tangents and creep slopes."""
+GRADE_BELOW_MPS = 15.0
+"""End speed (m/s) below which the mesh grades the end segment (see `build_mesh`)."""
 MIN_LOSS_SPEED_MPS = 5.0
 """Speed floor in the creep-loss weight f·vs/v, for robustness near standstill."""
 TIGHTNESS_TOL = 1e-4
@@ -94,7 +96,13 @@ def _boundary(request: PlanRequest, start: RunStart, running_time_s: float | Non
     )
 
 
-def _mesh(request: PlanRequest, train: TrainModel, start_m: float, coarse: bool = False) -> Mesh:
+def _mesh(
+    request: PlanRequest,
+    train: TrainModel,
+    boundary: Boundary,
+    start_m: float,
+    coarse: bool = False,
+) -> Mesh:
     o = request.options
     seg = max(o.segment_length_m, GUIDE_SEGMENT_M) if coarse else o.segment_length_m
     segments = None
@@ -110,6 +118,8 @@ def _mesh(request: PlanRequest, train: TrainModel, start_m: float, coarse: bool 
         segment_length_m=seg,
         segments=segments,
         start_m=start_m,
+        grade_start=boundary.start_speed_mps < GRADE_BELOW_MPS,
+        grade_end=boundary.end_speed_mps < GRADE_BELOW_MPS,
     )
 
 
@@ -193,7 +203,7 @@ def _guide(
     time_limit_s: float,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Speed and force per fine segment from a coarse conventional solve (tangent points)."""
-    coarse = _mesh(request, train, mesh.nodes_m[0], coarse=True)
+    coarse = _mesh(request, train, boundary, mesh.nodes_m[0], coarse=True)
     try:
         sol = clock.run(_build(coarse, train, boundary, None), time_limit_s)
     except Infeasible:
@@ -441,7 +451,7 @@ def plan(
     if minimum_time:
         t_run = None
     boundary = _boundary(request, start, t_run)
-    mesh = _mesh(request, train, start.position_m)
+    mesh = _mesh(request, train, boundary, start.position_m)
     clock = _Clock()
     boxes: dict[str, tuple[ModeBox, bool]] = {}
     setup: AdhesionSetup | None = None
