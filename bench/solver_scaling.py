@@ -72,7 +72,8 @@ def main() -> None:
         r = measure(request, n, args.repeat, cache)
         growth = ""
         if previous is not None:
-            growth = f"{np.log(r['total'] / previous['total']) / np.log(r['n'] / previous['n']):.2f}"
+            ratio = np.log(r["total"] / previous["total"]) / np.log(r["n"] / previous["n"])
+            growth = f"{ratio:.2f}"
         print(
             f"{r['n']:>6.0f} {python_build_ms(request, n):>8.1f} {r['build']:>17.1f} "
             f"{r['solve']:>12.1f} {r['total']:>9.1f} {r['iters']:>6.0f} "

@@ -1,6 +1,7 @@
 """Closed-loop time-domain simulation of a plan on the actual rail (MODEL.md §6).
 
-State: position s, body speed v, creep vs = w − v (w the powered wheelsets' rim speed). Fixed step h:
+State: position s, body speed v, creep vs = w − v (w: rim speed of the powered wheelsets); fixed
+step h ≤ 10 ms.
 
 - body      `M dv/dt = f_ele + f_T − davis(v) − M g i(s)/1000` (i: gradient + curve equivalent, ‰);
 - wheelset  `(J_w/R_w²) dw/dt = F_p − f_ele`, F_p the applied powered-axle force (motor + its share
@@ -8,28 +9,33 @@ State: position s, body speed v, creep vs = w − v (w the powered wheelsets' ri
 - contact   `f_ele = ψ(v) γ̃(vs; mode(s)) W g`: the TRUE law (no safety factor) of the actual rail
   condition at the train's position.
 
-γ̃ adds a sliding-friction floor the law lacks (γ → 0 at large creep, so a slipping wheel would never
-grip again): beyond the peak creep γ̃ = sign(vs) max(γ(|vs|), 0.4 γ_peak).
+Sliding floor: the law has none (γ → 0 at large creep, so a slipping wheel would never grip again);
+here beyond the peak creep γ̃ = sign(vs) max(γ(|vs|), 0.4 γ_peak). A braked wheel locks at w = 0
+instead of turning backwards, and the train is held at v = 0 instead of rolling back.
 
-The wheelset is stiff (creep time constant ≈ 10 ms): vs is stepped by backward Euler, solved with a
-bracketed Newton iteration (g(x) = x − A + B f(x) is strictly increasing for h ≤ 10 ms, so the root is
-unique); the body is then stepped with the implicit rail force and explicit resistances, and
-w = v + vs, which keeps the discrete energy balance exact:
+Stepping: the wheelset is stiff (creep time constant ≈ 10 ms), so vs takes a backward-Euler step,
+solved by a bracketed Newton iteration on g(x) = x − A + B f(x) (strictly increasing for
+h ≤ 10 ms and the default J_w, so the root is unique; the bracket [0, A] always holds one); the
+body then steps with that implicit rail force and explicit resistances, and w = v + vs. The
+discrete energy balance is then exact (but while a braked wheel is locked):
 motor work = Δ(½ M v²) + Δ(½ m_w w²) + creep energy + resistance and brake work.
 
-Driver: feed-forward of the plan's segment forces (motor + mechanical) at the current position plus
-PI feedback on v_ref(s) − v (v_ref: the plan's v² interpolated linearly in position), clipped to the
-traction / regen envelope at the wheel (motor) speed; the rest of a braking demand goes to the
-pneumatic brake (≤ F_mb_max). The pneumatic brake acts on all axles: the non-powered axles
-(mass M − W) carry it first, within their true adhesion ψ γ_peak (M − W) g (ideal wheel-slide
-protection, no creep state); any excess brakes the powered wheelsets and enters their creep balance.
+Driver: feed-forward of the plan's segment forces at the current position (motor force and
+pneumatic brake separately, keeping the plan's blending) plus PI feedback on v_ref(s) − v (v_ref:
+the plan's v² interpolated linearly in position) added to the motor force, clipped to the traction
+/ regen envelope at the wheel (motor) speed; a braking demand beyond the regen envelope goes to the
+pneumatic brake (≤ F_mb_max), a traction demand beyond the envelope first releases it.
+Pneumatic brake through all wheels: the non-powered axles (mass M − W) carry it first, within
+their true adhesion ψ γ_peak (M − W) g (ideal wheel-slide protection, no creep state there); any
+excess brakes the powered wheelsets and enters their creep balance.
 
-Anti-slip (switchable): the controller sees vs `detection_delay_s` late; when the seen |vs| exceeds
-the detection creep it applies `torque_fraction` of the powered-axle demand until the seen |vs| falls
-below the restore creep; the PI integrator is frozen meanwhile.
+Anti-slip (switchable): the controller sees vs `detection_delay_s` late; when the seen |vs|
+exceeds the detection creep it applies `torque_fraction` of the powered-axle demand (motor and
+its pneumatic share) until the seen |vs| falls below the restore creep; the PI integrator is
+frozen meanwhile.
 
-Energy: traction ∫ max(F_m w, 0)/η_tr dt, regenerated ∫ η_rb max(−F_m w, 0) dt, creep ∫ f_ele vs dt.
-Slip: |vs| above the curve's peak creep (time, rising edges).
+Energy: traction ∫ max(F_m w, 0)/η_tr dt, regenerated ∫ η_rb max(−F_m w, 0) dt, creep
+∫ f_ele vs dt. Slip: |vs| above the curve's peak creep (time, rising edges).
 """
 
 from __future__ import annotations
@@ -137,10 +143,8 @@ def simulate(
     xn = [float(x) for x in nodes.position_m]
     bn = [float(v) ** 2 for v in nodes.speed_mps]
     n_seg = len(xn) - 1
-    ff = [
-        float(fm) + float(fb)
-        for fm, fb in zip(seg.motor_force_n, seg.mechanical_brake_force_n, strict=True)
-    ]
+    ff_m = [float(f) for f in seg.motor_force_n]
+    ff_b = [min(float(f), 0.0) for f in seg.mechanical_brake_force_n]
     x0, x_end = xn[0], xn[-1]
     xn_next = [*xn[1:-1], math.inf]
     inv_dx = [1.0 / (xn[i + 1] - xn[i]) for i in range(n_seg)]
@@ -197,7 +201,6 @@ def simulate(
     max_creep = 0.0
     steps = 0
     reached = False
-    arrival = t_limit
 
     every = max(1, round(sample_s / h))
     ser: dict[str, list[float]] = {
@@ -229,6 +232,7 @@ def simulate(
     f_adh = 0.0
     v_ref = v
     f_mot = f_mec = 0.0
+    record(v_ref, f_mot, f_adh, f_mec)
     while True:
         # Position lookups: pointers only move forward.
         while s >= xn_next[i]:
@@ -242,7 +246,8 @@ def simulate(
 
         # Driver: feed-forward + PI, split into electric (envelope at w) and pneumatic.
         err = v_ref - v
-        demand = ff[i] + kp * err + ki * integ
+        demand = ff_m[i] + kp * err + ki * integ
+        f_b = ff_b[i]
         wi = w * inv_dv if w > 0.0 else 0.0
         ix = int(wi)
         if ix >= n_tab:
@@ -251,16 +256,21 @@ def simulate(
             fr = wi - ix
         tr = tr_tab[ix] + fr * (tr_tab[ix + 1] - tr_tab[ix])
         rb = rb_tab[ix] + fr * (rb_tab[ix + 1] - rb_tab[ix])
+        saturated = False
         if demand > tr:
-            f_e, f_b = tr, 0.0
+            f_e = tr
+            f_b += demand - tr  # more force wanted: release the pneumatic brake first
+            if f_b > 0.0:
+                f_b = 0.0
+                saturated = True
         elif demand < -rb:
             f_e = -rb
-            f_b = demand + rb
+            f_b += demand + rb  # electric brake saturated: the pneumatic brake takes the rest
             if f_b < -f_mb_max:
                 f_b = -f_mb_max
+                saturated = True
         else:
-            f_e, f_b = demand, 0.0
-        saturated = demand > tr or demand < -rb - f_mb_max
+            f_e = demand
 
         # Adhesion at the current speed and rail condition.
         psi_v = (PSI_C1 + PSI_C2 / (PSI_C3 + 3.6 * v)) / _PSI_NORM
@@ -340,14 +350,17 @@ def simulate(
         v_bar = 0.5 * (v + v_new)
         w_bar = 0.5 * (w + w_new)
         s_new = s + h * v_bar
+        # The last step counts only up to the line end.
+        frac = (x_end - s) / (s_new - s) if s_new >= x_end else 1.0
+        hf = h * frac
 
-        work = f_mot * w_bar * h
+        work = f_mot * w_bar * hf
         if work > 0.0:
             e_tr += work / eta_tr
         else:
             e_rb -= eta_rb * work
-        e_creep += f_adh * 0.5 * (vs + vs_new) * h
-        e_mech -= (f_t * v_bar + f_bp * w_bar) * h
+        e_creep += f_adh * 0.5 * (vs + vs_new) * hf
+        e_mech -= (f_t * v_bar + f_bp * w_bar) * hf
         f_mec = f_t + f_bp
 
         a_vs = vs_new if vs_new >= 0.0 else -vs_new
@@ -363,10 +376,9 @@ def simulate(
 
         steps += 1
         if s_new >= x_end:
-            frac = (x_end - s) / (s_new - s)
-            arrival = t + frac * h
-            t = arrival
-            s, v, w, vs = x_end, v + frac * (v_new - v), w + frac * (w_new - w), vs_new
+            t += hf
+            s, v, w = x_end, v + frac * (v_new - v), w + frac * (w_new - w)
+            vs = w - v
             reached = True
             break
         t += h

@@ -125,9 +125,7 @@ class TrainModel:
         """J_w / R_w²: the wheelset inertia as a mass at the rim (kg)."""
         return self.wheel_inertia_kg_m2 / self.wheel_radius_m**2
 
-    def davis_n(
-        self, v_mps: np.ndarray | float, v2_mps2: np.ndarray | None = None
-    ) -> np.ndarray:
+    def davis_n(self, v_mps: np.ndarray | float, v2_mps2: np.ndarray | None = None) -> np.ndarray:
         """Davis running resistance A + B v + C v² (N); `v2` may carry the mean of v² separately."""
         s = self.spec
         v = np.asarray(v_mps, float)
