@@ -61,7 +61,7 @@ def segment_energy_j(
     s = train.spec
     work = sol.motor_force_n * mesh.segment_m
     return np.where(
-        work >= 0, (work + loss_j) / s.traction_efficiency, s.regen_efficiency * work + loss_j
+        work >= 0, (work + loss_j) / s.traction_efficiency, s.regen_efficiency * (work + loss_j)
     )
 
 

@@ -161,7 +161,7 @@ def build_problem(
     motor_work = cp.multiply(fm, d)
     cons += [
         e >= (motor_work + loss) / spec.traction_efficiency,
-        e >= spec.regen_efficiency * motor_work + loss,
+        e >= spec.regen_efficiency * (motor_work + loss),
     ]
     if boundary.running_time_s is None:
         # Among the fastest runs, the cheapest: keeps e tight at a cost of < 0.01 s per 28 kWh.
@@ -234,6 +234,8 @@ def _adhesion_part(
             _soc_square(omega, beta),
             omega[0] == u[0],
             omega[n] == u[n],
+            beta[0] == b[0],
+            beta[n] == b[n],
             vs == V0 * ((omega[:-1] + omega[1:]) / 2 - ubar),
             cp.multiply(fm - fel, d) == inertia * (beta[1:] - beta[:-1]),
         ]

@@ -43,7 +43,7 @@ GUIDE_SEGMENT_M = 400.0
 """Segment length (m) of the cheap conventional pre-solve placing ψ tangents and creep slopes."""
 GRADE_BELOW_MPS = 15.0
 """End speed (m/s) below which the mesh grades the end segment (see `build_mesh`)."""
-MIN_LOSS_SPEED_MPS = 5.0
+MIN_LOSS_SPEED_MPS = 2.0
 """Speed floor in the creep-loss weight f·vs/v, for robustness near standstill."""
 TIGHTNESS_TOL = 1e-4
 """max |u² − b| / max b above which a plan with time to spare is re-solved at its arrival time."""
@@ -142,6 +142,7 @@ def _adhesion_setup(
     request: PlanRequest,
     guide_speed_mps: np.ndarray,
     guide_force_n: np.ndarray,
+    motor_share: np.ndarray | float = 1.0,
 ) -> AdhesionSetup:
     """Per-segment McCormick data: mode boxes, ψ tangents at the guide speed, creep secants.
 
@@ -171,7 +172,7 @@ def _adhesion_setup(
         psi_q0=q0,
         psi_q1=q1,
         creep_slope=slope,
-        loss_weight=loss_weight(train, k, psi_hat, slope, guide_speed_mps),
+        loss_weight=loss_weight(train, k, psi_hat, slope, guide_speed_mps, motor_share),
         gamma_peak=peak,
         safety_factor=k,
         wheelset=o.wheelset.value,
@@ -180,11 +181,28 @@ def _adhesion_setup(
 
 
 def loss_weight(
-    train: TrainModel, k: float, psi_hat: np.ndarray, slope: np.ndarray, speed_mps: np.ndarray
+    train: TrainModel,
+    k: float,
+    psi_hat: np.ndarray,
+    slope: np.ndarray,
+    speed_mps: np.ndarray,
+    motor_share: np.ndarray | float = 1.0,
 ) -> np.ndarray:
-    """Creep-loss weight k W g ψ̂ p0 / v: loss ≈ weight · D · vs² (J), MODEL.md §3."""
+    """Creep-loss weight: loss ≈ weight · D · vs² (J), MODEL.md §3.
+
+    The motor turns the wheel at v + vs, so its work exceeds F_m·D by F_m·vs·D/v; with
+    f_ele = k W g ψ̂ p0 vs and F_m = share · f_ele that is (share k W g ψ̂ p0 / v) · D · vs².
+    """
     wg = train.powered_mass_kg * G
-    return k * wg * psi_hat * slope / np.maximum(speed_mps, MIN_LOSS_SPEED_MPS)
+    return motor_share * k * wg * psi_hat * slope / np.maximum(speed_mps, MIN_LOSS_SPEED_MPS)
+
+
+def motor_share(sol: Solution) -> np.ndarray:
+    """F_m / f_ele per segment of a solved plan (1 where the rail force is small), in [0.5, 2]."""
+    fel = sol.adhesion_force_n
+    small = np.abs(fel) < 1e-3 * max(float(np.abs(fel).max()), 1.0)
+    share = np.where(small, 1.0, sol.motor_force_n / np.where(small, 1.0, fel))
+    return np.clip(share, 0.5, 2.0)
 
 
 def creep_loss_j(mesh: Mesh, setup: AdhesionSetup | None, sol: Solution) -> np.ndarray:
@@ -246,7 +264,9 @@ def _adhesion_solve(
     if fastest.tau.sum() > boundary.running_time_s:
         raise Infeasible(f"minimum {fastest.tau.sum():.3f} s")
     v = np.sqrt(np.maximum((fastest.b[:-1] + fastest.b[1:]) / 2, 0))
-    setup = _adhesion_setup(mesh, train, boxes, request, v, fastest.adhesion_force_n)
+    setup = _adhesion_setup(
+        mesh, train, boxes, request, v, fastest.adhesion_force_n, motor_share(fastest)
+    )
     return setup, clock.run(_build(mesh, train, boundary, setup), time_limit_s)
 
 
@@ -367,7 +387,7 @@ def _refine(
             psi_q0=q0,
             psi_q1=q1,
             creep_slope=slope,
-            loss_weight=loss_weight(train, k, psi(v), slope, v),
+            loss_weight=loss_weight(train, k, psi(v), slope, v, motor_share(sol)),
             gamma_peak=setup.gamma_peak,
             safety_factor=k,
             wheelset=setup.wheelset,

@@ -129,7 +129,8 @@ def build_direct(
 
     motor_work = fm * d
     p.le((motor_work + loss) / spec.traction_efficiency - e)
-    p.le(motor_work * spec.regen_efficiency + loss - e)
+    # Braking, the generator gets F_m (v + vs) with vs < 0: the creep loss cuts what it recovers.
+    p.le((motor_work + loss) * spec.regen_efficiency - e)
     if boundary.running_time_s is None:
         p.minimize(tau.sum() + e.sum() * MIN_TIME_ENERGY_WEIGHT + overspeed)
     else:
@@ -163,8 +164,15 @@ def _adhesion_part(
     inertia = train.wheel_mass_equivalent_kg * V0**2 / (2 * F0 * L0)
     p.le(a.gamma_lower - gam)
     p.le(gam - a.gamma_upper)
-    p.le(a.psi_lower - psi_)
-    p.le(psi_ - a.psi_upper)
+    # 0 <= b̄ <= limit² already keeps the tangent in [q0 + q1 limit², q0]: only tighter
+    # (refined) windows add rows.
+    floor = np.minimum(a.psi_q0 + a.psi_q1 * mesh.speed_limit_mps**2, a.psi_q0)
+    low = np.flatnonzero(a.psi_lower > floor + 1e-12)
+    high = np.flatnonzero(a.psi_upper < a.psi_q0 - 1e-12)
+    if len(low):
+        p.le(a.psi_lower[low] - psi_[low])
+    if len(high):
+        p.le(psi_[high] - a.psi_upper[high])
     # McCormick envelope of the bilinear μ = ψ γ on [Ψ_L, Ψ_U] × [Γ_L, Γ_U].
     p.le(gam * a.psi_lower + psi_ * a.gamma_lower - a.psi_lower * a.gamma_lower - mu)
     p.le(gam * a.psi_upper + psi_ * a.gamma_upper - a.psi_upper * a.gamma_upper - mu)
@@ -179,8 +187,9 @@ def _adhesion_part(
         # ω̃ = ω R_w / V0: rim speed on the speed scale; βω̃ >= ω̃² relaxes βω = ω².
         omega, beta = p.var(n + 1), p.var(n + 1)
         _square_le(p, omega, beta)
-        p.eq(omega[np.array([0])] - u[np.array([0])])
-        p.eq(omega[np.array([n])] - u[np.array([n])])
+        ends = np.array([0, n])
+        p.eq(omega[ends] - u[ends])
+        p.eq(beta[ends] - b[ends])
         p.eq(vs - ((omega[:-1] + omega[1:]) * 0.5 - ubar) * V0)
         p.eq((fm - fel) * d - (beta[1:] - beta[:-1]) * inertia)
         handles.update(omega=omega, beta_omega=beta)

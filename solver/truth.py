@@ -4,12 +4,18 @@ Same mesh, train and boundary as a convex plan, but nothing relaxed or linearise
 (b = v² exactly), segment times τ = 2D/(v_{i−1} + v_i), node rim speeds w = ω R_w with the exact
 wheelset balance, and the true adhesion law k W g ψ(√b̄) γ(vs) on the stable branch. A
 development and benchmark tool: it needs casadi (the `dev` extra), imported only when called.
+
+The rim speed lives at the nodes while the law and the creep bound act on segment means
+vs_i = (δ_{i−1} + δ_i)/2 (δ = w − v), so node creep may alternate from node to node. That odd–even
+mode is energy-neutral to first order but shows as rail force beyond motor + inertia on single
+segments (`wheelset_excess`), and a creep jump between segments must ring through it.
 """
 
 from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -127,7 +133,7 @@ def solve_nonconvex(
     peak = np.array([c.peak for c in curves])
     peak_creep = np.array([c.peak_creep_mps for c in curves])
 
-    def dm(x: np.ndarray) -> ca.DM:
+    def dm(x: np.ndarray | list[float]) -> ca.DM:
         return ca.DM(np.asarray(x, float).reshape(-1, 1))
 
     v_in = ca.SX.sym("v", n - 1)
@@ -187,14 +193,14 @@ def solve_nonconvex(
     for env, sign in ((train.traction, 1.0), (train.regen, -1.0)):
         line_on, hyp_on = env.binding(mesh.speed_limit_mps)
         for k0, c0, on in zip(env.slopes, env.intercepts, line_on, strict=True):
-            idx = np.flatnonzero(on).tolist()
-            if idx:
-                add(sign * fm[idx] - (k0 * V0 / F0) * vbar[idx], -np.inf, c0 / F0)
+            rows = np.flatnonzero(on).tolist()
+            if rows:
+                add(sign * fm[rows] - (k0 * V0 / F0) * vbar[rows], -np.inf, c0 / F0)
         for a0, c0, on in zip(env.hyperbola_a, env.hyperbola_c, hyp_on, strict=True):
-            idx = np.flatnonzero(on)
-            if len(idx):
-                coef = dm(a0 / (F0 * V0) / d[idx])
-                add(sign * fm[idx.tolist()] - coef * tau[idx.tolist()], -np.inf, c0 / F0)
+            rows = np.flatnonzero(on).tolist()
+            if rows:
+                coef = dm(a0 / (F0 * V0) / d[rows])
+                add(sign * fm[rows] - coef * tau[rows], -np.inf, c0 / F0)
     shaft = fm * wbar * tau  # F_m D w̄/v̄, since D/v̄ = τ exactly
     add(e - shaft / spec.traction_efficiency, zero, np.inf)
     add(e - spec.regen_efficiency * shaft, zero, np.inf)
@@ -231,7 +237,7 @@ def solve_nonconvex(
     )
 
     nlp = {"x": x, "f": objective, "g": ca.vertcat(*g)}
-    opts = {
+    opts: dict[str, Any] = {
         "print_time": False,
         "ipopt.print_level": 0,
         "ipopt.sb": "yes",
