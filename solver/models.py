@@ -38,6 +38,8 @@ class Boundary:
     end_speed_mps: float
     running_time_s: float | None
     start_time_s: float = 0.0
+    soft_speed_limits: bool = False
+    """Allow speeds above the limits at a dominant cost (a train too fast to brake in time)."""
 
 
 @dataclass(frozen=True)

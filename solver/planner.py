@@ -124,9 +124,13 @@ def _mesh(
 
 
 def _build(
-    mesh: Mesh, train: TrainModel, boundary: Boundary, setup: AdhesionSetup | None
+    mesh: Mesh,
+    train: TrainModel,
+    boundary: Boundary,
+    setup: AdhesionSetup | None,
+    speed_tangent_mps: np.ndarray | None = None,
 ) -> DirectProblem:
-    return build_direct(mesh, train, boundary, setup)
+    return build_direct(mesh, train, boundary, setup, speed_tangent_mps)
 
 
 def _mode_boxes(
@@ -143,14 +147,17 @@ def _adhesion_setup(
     guide_speed_mps: np.ndarray,
     guide_force_n: np.ndarray,
     motor_share: np.ndarray | float = 1.0,
+    speed_cap_mps: np.ndarray | None = None,
 ) -> AdhesionSetup:
     """Per-segment McCormick data: mode boxes, ψ tangents at the guide speed, creep secants.
 
     The ψ box of a segment is the tangent's own range over [0, limit²], so it never cuts off a
-    feasible speed; the creep slope is the true curve's secant at the creep the guide force needs.
+    feasible speed (`speed_cap_mps` widens it where limits are soft); the creep slope is the true
+    curve's secant at the creep the guide force needs.
     """
     o = request.options
     k = o.safety_factor
+    cap = mesh.speed_limit_mps if speed_cap_mps is None else speed_cap_mps
     box = [boxes[c.value][0] for c in mesh.conditions]
     peak = np.array([b.gamma_peak for b in box])
     peak_creep = np.array([b.peak_creep_mps for b in box])
@@ -165,7 +172,7 @@ def _adhesion_setup(
         slope[m] = curve.secant_slope(vs)
     slope = np.minimum(slope, peak / np.maximum(peak_creep, 1e-9) * 10)
     return AdhesionSetup(
-        psi_lower=np.minimum(q0 + q1 * mesh.speed_limit_mps**2, q0),
+        psi_lower=np.minimum(q0 + q1 * cap**2, q0),
         psi_upper=np.minimum(q0, 1.0),
         gamma_lower=np.array([b.gamma_lower for b in box]),
         gamma_upper=np.array([b.gamma_upper for b in box]),
@@ -252,7 +259,8 @@ def _adhesion_solve(
     minimum reported to the user is one a plan can achieve. Raises `Infeasible` with no plan.
     """
     speed, force = _guide(request, train, mesh, boundary, clock, time_limit_s)
-    setup = _adhesion_setup(mesh, train, boxes, request, speed, force)
+    cap = np.full(mesh.n, train.max_speed_mps) if boundary.soft_speed_limits else None
+    setup = _adhesion_setup(mesh, train, boxes, request, speed, force, speed_cap_mps=cap)
     try:
         return setup, clock.run(_build(mesh, train, boundary, setup), time_limit_s)
     except Infeasible:
@@ -265,7 +273,7 @@ def _adhesion_solve(
         raise Infeasible(f"minimum {fastest.tau.sum():.3f} s")
     v = np.sqrt(np.maximum((fastest.b[:-1] + fastest.b[1:]) / 2, 0))
     setup = _adhesion_setup(
-        mesh, train, boxes, request, v, fastest.adhesion_force_n, motor_share(fastest)
+        mesh, train, boxes, request, v, fastest.adhesion_force_n, motor_share(fastest), cap
     )
     return setup, clock.run(_build(mesh, train, boundary, setup), time_limit_s)
 
@@ -424,23 +432,66 @@ def _bind_timetable(
     clock: _Clock,
     time_limit_s: float,
 ) -> tuple[Boundary, Solution]:
-    """Re-solve at the plan's own arrival time when the timetable has slack.
+    """Re-solve a plan with time to spare until u = √b.
 
-    With time to spare (a run that starts or ends at speed), nothing holds u at √b: a lower u
-    lowers the B·v drag and loosens the falling traction lines. The energy-optimal run then
-    arrives early; fixing the running time to that arrival makes the time cone bind again.
+    With slack in the timetable (a run that starts or ends at speed), nothing holds u at √b: a
+    lower u lowers the B·v drag and loosens the falling envelope lines. The re-solve evaluates
+    those at the tangent of √b at the plan's own speeds (conservative, exact there) and fixes the
+    running time to the plan's own arrival, so the time cone binds again.
     """
     for _ in range(BIND_MAX_SOLVES):
         if boundary.running_time_s is None:
             break
         tight = np.max(np.abs(sol.u**2 - sol.b)) / max(float(sol.b.max()), 1e-9)
+        if tight < TIGHTNESS_TOL:
+            break
         v = np.sqrt(np.maximum(sol.b, 0))
         arrival = float(np.sum(2 * mesh.segment_m / np.maximum(v[:-1] + v[1:], 1e-9)))
-        if tight < TIGHTNESS_TOL or arrival >= boundary.running_time_s:
-            break
-        boundary = replace(boundary, running_time_s=arrival)
-        sol = clock.run(_build(mesh, train, boundary, setup), time_limit_s)
+        boundary = replace(boundary, running_time_s=min(arrival, boundary.running_time_s))
+        rms = np.sqrt(np.maximum((sol.b[:-1] + sol.b[1:]) / 2, 0))
+        sol = clock.run(_build(mesh, train, boundary, setup, rms), time_limit_s)
     return boundary, sol
+
+
+def _solve(
+    request: PlanRequest,
+    train: TrainModel,
+    mesh: Mesh,
+    boundary: Boundary,
+    boxes: dict[str, tuple[ModeBox, bool]],
+    clock: _Clock,
+    time_limit_s: float,
+) -> tuple[Boundary, AdhesionSetup | None, Solution]:
+    """Solve the request's model on a mesh: the boundary actually used, the setup, the plan."""
+    o = request.options
+    if o.model is ModelKind.conventional:
+        sol = clock.run(_build(mesh, train, boundary, None), time_limit_s)
+        boundary, sol = _bind_timetable(mesh, train, boundary, None, sol, clock, time_limit_s)
+        return boundary, None, sol
+    setup, sol = _adhesion_solve(request, train, mesh, boundary, boxes, clock, time_limit_s)
+    boundary, sol = _bind_timetable(mesh, train, boundary, setup, sol, clock, time_limit_s)
+    if o.accuracy is Accuracy.refined:
+        setup, sol = _refine(mesh, train, boundary, setup, sol, clock, time_limit_s)
+    return boundary, setup, sol
+
+
+def _raise_limits(mesh: Mesh, braking: Solution) -> Mesh:
+    """The mesh with each segment's limit raised to what the hardest braking reaches there."""
+    v = np.sqrt(np.maximum(braking.b, 0))
+    reach = np.maximum(v[:-1], v[1:])
+    lim = mesh.speed_limit_mps
+    return replace(mesh, speed_limit_mps=np.where(reach > lim * (1 + 1e-4), reach + 0.01, lim))
+
+
+def _overspeed_warning(mesh: Mesh, sol: Solution) -> str:
+    """Where and by how much a hardest-braking plan exceeds the limits."""
+    excess = np.sqrt(np.maximum(sol.b, 0)) - mesh.node_limit_mps
+    j = int(np.argmax(excess))
+    return (
+        f"the train cannot brake in time for the {3.6 * mesh.node_limit_mps[j]:.0f} km/h limit "
+        f"at {mesh.nodes_m[j]:.0f} m: the plan brakes as hard as allowed and exceeds limits by "
+        f"up to {3.6 * excess[j]:.1f} km/h"
+    )
 
 
 def plan(
@@ -452,11 +503,14 @@ def plan(
     time_limit_s: float = DEFAULT_TIME_LIMIT_S,
     plan_id: str | None = None,
     minimum_time: bool = False,
+    allow_overspeed: bool = False,
 ) -> PlanOutcome:
     """Plan the run (or the rest of it from `start`) energy-optimally within the running time.
 
     `running_time_s` overrides the timetable's (a re-plan passes the time left);
     `minimum_time` plans the fastest run instead (for a train that is already late).
+    `allow_overspeed`: a train too fast to brake for a limit ahead gets the hardest braking the
+    train allows instead of an error, with a warning (its speed-limit check fails).
 
     Raises `ProgramInfeasible` (with the minimum running time where one exists),
     `NumericalSolverError` or `SolverTimeLimitError`; never returns an unchecked plan.
@@ -474,21 +528,32 @@ def plan(
     mesh = _mesh(request, train, boundary, start.position_m)
     clock = _Clock()
     boxes: dict[str, tuple[ModeBox, bool]] = {}
-    setup: AdhesionSetup | None = None
-    err: tuple[float, float] | None = None
+    if o.model is ModelKind.adhesion:
+        boxes = _mode_boxes(mesh, train, o.safety_factor, cache)
+    warnings: list[str] = []
     try:
-        if o.model is ModelKind.conventional:
-            sol = clock.run(_build(mesh, train, boundary, None), time_limit_s)
-            boundary, sol = _bind_timetable(mesh, train, boundary, None, sol, clock, time_limit_s)
-        else:
-            boxes = _mode_boxes(mesh, train, o.safety_factor, cache)
-            setup, sol = _adhesion_solve(request, train, mesh, boundary, boxes, clock, time_limit_s)
-            boundary, sol = _bind_timetable(mesh, train, boundary, setup, sol, clock, time_limit_s)
-            if o.accuracy is Accuracy.refined:
-                setup, sol = _refine(mesh, train, boundary, setup, sol, clock, time_limit_s)
-            err = _mccormick_error(mesh, train, setup, sol)
+        boundary, setup, sol = _solve(request, train, mesh, boundary, boxes, clock, time_limit_s)
     except Infeasible:
-        raise _diagnose(request, train, mesh, boundary, boxes, time_limit_s) from None
+        reason = _diagnose(request, train, mesh, boundary, boxes, time_limit_s)
+        if not (allow_overspeed and reason.kind is InfeasibleKind.start_speed):
+            raise reason from None
+        # Hardest braking first (limits soft, excess at a dominant cost), then an ordinary plan
+        # under limits raised to what that braking reaches.
+        soft = replace(boundary, running_time_s=None, soft_speed_limits=True)
+        _, _, braking = _solve(request, train, mesh, soft, boxes, _Clock(), time_limit_s)
+        warnings.append(_overspeed_warning(mesh, braking))
+        raised = _raise_limits(mesh, braking)
+        try:
+            boundary, setup, sol = _solve(
+                request, train, raised, boundary, boxes, clock, time_limit_s
+            )
+        except Infeasible:
+            boundary = replace(boundary, running_time_s=None)
+            boundary, setup, sol = _solve(
+                request, train, raised, boundary, boxes, clock, time_limit_s
+            )
+            warnings.append("the hardest braking costs time: the plan is the fastest run left")
+    err = _mccormick_error(mesh, train, setup, sol) if setup is not None else None
 
     loss = creep_loss_j(mesh, setup, sol)
     checks = run_checks(
@@ -544,6 +609,7 @@ def plan(
         ),
         checks=checks,
         checks_passed=all(c.passed for c in checks if c.enforced),
+        warnings=warnings,
         timings_ms=Timings(
             build=1e3 * clock.build_s,
             solve=1e3 * clock.solve_s,

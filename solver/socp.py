@@ -43,7 +43,7 @@ def _square_le(prog: ConicProgram, x: Affine, y: Affine) -> None:
     prog.soc(y + 1.0, 2.0 * x, y - 1.0)
 
 
-OVERSPEED_WEIGHT = 1e4
+OVERSPEED_WEIGHT = 1e3
 """Objective weight of speed-limit excess (scaled b) when the limits are soft: dominates time."""
 
 
@@ -52,13 +52,17 @@ def build_direct(
     train: TrainModel,
     boundary: Boundary,
     adhesion: AdhesionSetup | None = None,
-    *,
-    soft_speed_limits: bool = False,
+    speed_tangent_mps: np.ndarray | None = None,
 ) -> DirectProblem:
     """The conventional SOCP (adhesion None) or the adhesion-aware one; see `solver.models`.
 
-    `soft_speed_limits` lets node speeds exceed their limits at a dominant cost: the plan then
-    brakes as hard as the train allows for a limit it can no longer meet.
+    `speed_tangent_mps` (per segment) evaluates the motor envelope and the B·v drag at
+    (b̄ + v0²) / 2v0 >= √b̄, the tangent of √b at v0, and the hyperbolas by their tangent at v0:
+    conservative and exact at v = v0. With time to spare nothing else holds u at √b, and a lower
+    u would lower the drag and loosen the falling envelope lines (see the planner).
+
+    `boundary.soft_speed_limits` lets node speeds exceed their limits at a dominant cost: the
+    plan then brakes as hard as the train allows for a limit it can no longer meet.
     """
     started = time.perf_counter()
     n = mesh.n
@@ -75,9 +79,15 @@ def build_direct(
     bbar = (b[:-1] + b[1:]) * 0.5
     db = b[1:] - b[:-1]
 
+    if speed_tangent_mps is None:
+        v_env = ubar
+    else:
+        v0 = np.maximum(speed_tangent_mps, 1.0) / V0
+        v_env = (bbar + v0**2) / (2 * v0)
+
     lim = mesh.node_limit_mps[1:-1] / V0
     overspeed = Affine.constant(0.0, 1)
-    if soft_speed_limits:
+    if boundary.soft_speed_limits:
         excess = p.var(n - 1)
         p.le(-excess)
         p.le(b_in - lim**2 - excess)
@@ -99,19 +109,25 @@ def build_direct(
         for k0, c0, on in zip(env.slopes, env.intercepts, line_on, strict=True):
             if on.any():
                 idx = np.flatnonzero(on)
-                p.le(sign * fm[idx] - (k0 * V0 / F0) * ubar[idx] - c0 / F0)
+                p.le(sign * fm[idx] - (k0 * V0 / F0) * v_env[idx] - c0 / F0)
         for a0, c0, on in zip(env.hyperbola_a, env.hyperbola_c, hyp_on, strict=True):
             if on.any():
-                # F <= a / v̄ + c with 1 / v̄ = τ / D.
                 idx = np.flatnonzero(on)
-                p.le(sign * fm[idx] - tau[idx] * (a0 / (F0 * V0) / d[idx]) - c0 / F0)
+                a_s = a0 / (F0 * V0)
+                if speed_tangent_mps is None:
+                    # F <= a / v̄ + c with 1 / v̄ = τ / D.
+                    p.le(sign * fm[idx] - tau[idx] * (a_s / d[idx]) - c0 / F0)
+                else:
+                    # a / v >= a (2 v0 − v) / v0², the tangent of the convex a / v.
+                    w = v0[idx]
+                    p.le(sign * fm[idx] - (2.0 - v_env[idx] / w) * (a_s / w) - c0 / F0)
     if spec.max_acceleration_mps2 is not None:
         p.le(db - 2 * spec.max_acceleration_mps2 * L0 / V0**2 * d)
     if spec.max_deceleration_mps2 is not None:
         p.le(-db - 2 * spec.max_deceleration_mps2 * L0 / V0**2 * d)
 
     resistance = (
-        ubar * (spec.davis_b_n_per_mps * V0 / F0)
+        v_env * (spec.davis_b_n_per_mps * V0 / F0)
         + bbar * (spec.davis_c_n_per_mps2 * V0**2 / F0)
         + (spec.davis_a_n + train.gravity_n(mesh.gradient_permille)) / F0
     )
