@@ -289,7 +289,7 @@ def _minimum_time_s(
     """The fastest run's time (s) under the request's model; raises `Infeasible` if none."""
     fastest = replace(boundary, running_time_s=None)
     clock = _Clock()
-    if request.options.model is ModelKind.conventional:
+    if request.options.model == ModelKind.conventional:
         return float(clock.run(_build(mesh, train, fastest, None), time_limit_s).tau.sum())
     _, sol = _adhesion_solve(request, train, mesh, fastest, boxes, clock, time_limit_s)
     return float(sol.tau.sum())
@@ -318,7 +318,7 @@ def _diagnose(
             t_min,
         )
     setup = None
-    if request.options.model is ModelKind.adhesion:
+    if request.options.model == ModelKind.adhesion:
         guide = 0.7 * mesh.speed_limit_mps
         setup = _adhesion_setup(mesh, train, boxes, request, guide, np.zeros(mesh.n))
     from_rest = Boundary(0.0, boundary.end_speed_mps, None)
@@ -464,13 +464,13 @@ def _solve(
 ) -> tuple[Boundary, AdhesionSetup | None, Solution]:
     """Solve the request's model on a mesh: the boundary actually used, the setup, the plan."""
     o = request.options
-    if o.model is ModelKind.conventional:
+    if o.model == ModelKind.conventional:
         sol = clock.run(_build(mesh, train, boundary, None), time_limit_s)
         boundary, sol = _bind_timetable(mesh, train, boundary, None, sol, clock, time_limit_s)
         return boundary, None, sol
     setup, sol = _adhesion_solve(request, train, mesh, boundary, boxes, clock, time_limit_s)
     boundary, sol = _bind_timetable(mesh, train, boundary, setup, sol, clock, time_limit_s)
-    if o.accuracy is Accuracy.refined:
+    if o.accuracy == Accuracy.refined:
         setup, sol = _refine(mesh, train, boundary, setup, sol, clock, time_limit_s)
     return boundary, setup, sol
 
@@ -528,7 +528,7 @@ def plan(
     mesh = _mesh(request, train, boundary, start.position_m)
     clock = _Clock()
     boxes: dict[str, tuple[ModeBox, bool]] = {}
-    if o.model is ModelKind.adhesion:
+    if o.model == ModelKind.adhesion:
         boxes = _mode_boxes(mesh, train, o.safety_factor, cache)
     warnings: list[str] = []
     try:
