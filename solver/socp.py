@@ -178,8 +178,12 @@ def _adhesion_part(
     gam = vs * a.creep_slope
     psi_ = bbar * (a.psi_q1 * V0**2) + a.psi_q0
     inertia = train.wheel_mass_equivalent_kg * V0**2 / (2 * F0 * L0)
-    p.le(a.gamma_lower - gam)
-    p.le(gam - a.gamma_upper)
+    # γ ∈ [Γ_L, Γ_U] needs no rows of its own: the envelope's two lower (or two upper) planes
+    # together imply it wherever Ψ_U > Ψ_L.
+    flat = np.flatnonzero(a.psi_upper - a.psi_lower < 1e-9)
+    if len(flat):
+        p.le(a.gamma_lower[flat] - gam[flat])
+        p.le(gam[flat] - a.gamma_upper[flat])
     # 0 <= b̄ <= limit² already keeps the tangent in [q0 + q1 limit², q0]: only tighter
     # (refined) windows add rows.
     floor = np.minimum(a.psi_q0 + a.psi_q1 * mesh.speed_limit_mps**2, a.psi_q0)
