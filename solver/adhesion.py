@@ -21,6 +21,9 @@ _PSI_NORM = PSI_C1 + PSI_C2 / PSI_C3
 CREEP_CA, CREEP_CB = 0.54, 1.2
 """Creep curve decay rates (s/m), shared by all modes."""
 
+PEAK_TOLERANCE = 1e-5
+"""Relative excess over the peak γ still read as the peak (the solver's feasibility tolerance)."""
+
 CONDITION_SCALE: dict[RailCondition, float] = {
     RailCondition.dry: 1.0,
     RailCondition.dry_medium: 0.75,
@@ -85,7 +88,8 @@ class CreepCurve:
             lo = np.where(below, mid, lo)
             hi = np.where(below, hi, mid)
         vs = 0.5 * (lo + hi)
-        return np.where(target <= self.peak * (1 + 1e-12), np.sign(g) * vs, np.nan)
+        # Within the solver's tolerance of the peak counts as at the peak.
+        return np.where(target <= self.peak * (1 + PEAK_TOLERANCE), np.sign(g) * vs, np.nan)
 
 
 @cache
