@@ -74,7 +74,7 @@ def build_direct(
     b_in, u_in = p.var(n - 1), p.var(n - 1)
     b = hstack([Affine.constant(v_start**2, 1), b_in, Affine.constant(v_end**2, 1)])
     u = hstack([Affine.constant(v_start, 1), u_in, Affine.constant(v_end, 1)])
-    tau, fm, fmec, e = p.var(n), p.var(n), p.var(n), p.var(n)
+    tau, e = p.var(n), p.var(n)
     ubar = (u[:-1] + u[1:]) * 0.5
     bbar = (b[:-1] + b[1:]) * 0.5
     db = b[1:] - b[:-1]
@@ -95,14 +95,41 @@ def build_direct(
     else:
         p.le(b_in - lim**2)
     p.le(-u_in)
-    p.le(-tau)
     _square_le(p, u_in, b_in)
-    # τ (u_{i-1} + u_i) >= 2 D_i: rotated cone, exact for uniform acceleration.
+    # τ (u_{i-1} + u_i) >= 2 D_i: rotated cone (which also keeps τ >= 0), exact for uniform
+    # acceleration.
     p.soc(tau + 2.0 * ubar, Affine.constant(2 * np.sqrt(2 * d)), tau - 2.0 * ubar)
-    p.le(fmec)
-    p.le(-fmec - spec.max_mechanical_brake_force_n / F0)
     if boundary.running_time_s is not None:
         p.le(tau.sum() - boundary.running_time_s / T0)
+
+    resistance = (
+        v_env * (spec.davis_b_n_per_mps * V0 / F0)
+        + bbar * (spec.davis_c_n_per_mps2 * V0**2 / F0)
+        + (spec.davis_a_n + train.gravity_n(mesh.gradient_permille)) / F0
+    )
+    # The body balance (f_rail + f_mec) D = κ Δb + resistance·D defines the mechanical brake,
+    # and the linearised wheelset (F_m − f_ele) D = κ_w Δb the motor force: no rows for either.
+    handles: dict[str, Affine] = {"b": b, "u": u, "tau": tau, "e": e}
+    loss = Affine.constant(0.0, n)
+    penalty = Affine.constant(0.0, 1)
+    rail = p.var(n)
+    if adhesion is None:
+        fm = rail
+        kappa = train.effective_mass_kg * V0**2 / (2 * F0 * L0)
+    else:
+        kappa = train.mass_kg * V0**2 / (2 * F0 * L0)
+        inertia = train.wheel_mass_equivalent_kg * V0**2 / (2 * F0 * L0)
+        fm = p.var(n) if adhesion.wheelset == "paper" else rail + db * (inertia / d)
+        extra, loss, penalty = _adhesion_part(p, mesh, train, adhesion, b, u, bbar, ubar, rail, fm)
+        handles.update(extra)
+    fmec = db * (kappa / d) + resistance - rail
+    handles.update(fm=fm, fmec=fmec)
+    p.le(fmec)
+    p.le(-fmec - spec.max_mechanical_brake_force_n / F0)
+    if adhesion is not None:
+        # Braking through all axles stays within their adhesion (the paper bounds f_ele only).
+        all_axles = adhesion.safety_factor * train.mass_kg * G / F0 * adhesion.gamma_peak
+        p.le(-(rail + fmec) - handles["psi"] * all_axles)
 
     for env, sign in ((train.traction, 1.0), (train.regen, -1.0)):
         line_on, hyp_on = env.binding(mesh.speed_limit_mps)
@@ -125,23 +152,6 @@ def build_direct(
         p.le(db - 2 * spec.max_acceleration_mps2 * L0 / V0**2 * d)
     if spec.max_deceleration_mps2 is not None:
         p.le(-db - 2 * spec.max_deceleration_mps2 * L0 / V0**2 * d)
-
-    resistance = (
-        v_env * (spec.davis_b_n_per_mps * V0 / F0)
-        + bbar * (spec.davis_c_n_per_mps2 * V0**2 / F0)
-        + (spec.davis_a_n + train.gravity_n(mesh.gradient_permille)) / F0
-    )
-    handles = {"b": b, "u": u, "tau": tau, "fm": fm, "fmec": fmec, "e": e}
-    loss = Affine.constant(0.0, n)
-    penalty = Affine.constant(0.0, 1)
-    if adhesion is None:
-        kappa = train.effective_mass_kg * V0**2 / (2 * F0 * L0)
-        p.eq((fm + fmec) * d - db * kappa - resistance * d)
-    else:
-        extra, loss, penalty = _adhesion_part(p, mesh, train, adhesion, b, u, bbar, ubar, fm, fmec)
-        handles.update(extra)
-        kappa = train.mass_kg * V0**2 / (2 * F0 * L0)
-        p.eq((extra["fel"] + fmec) * d - db * kappa - resistance * d)
 
     motor_work = fm * d
     p.le((motor_work + loss) / spec.traction_efficiency - e)
@@ -166,18 +176,20 @@ def _adhesion_part(
     u: Affine,
     bbar: Affine,
     ubar: Affine,
+    fel: Affine,
     fm: Affine,
-    fmec: Affine,
 ) -> tuple[dict[str, Affine], Affine, Affine]:
-    """Wheelset, creep and the McCormick envelope of μ = ψ·γ (MODEL.md §3)."""
+    """Creep, the McCormick envelope of μ = ψ·γ and the paper's wheelset (MODEL.md §3).
+
+    `fel` is the rail force through the powered wheels, `fm` the motor force at the rail.
+    """
     n = mesh.n
     d = mesh.segment_m / L0
     wg = train.powered_mass_kg * G
-    fel, vs = p.var(n), p.var(n)
+    vs = p.var(n)
     mu = fel * (F0 / (a.safety_factor * wg))
     gam = vs * a.creep_slope
     psi_ = bbar * (a.psi_q1 * V0**2) + a.psi_q0
-    inertia = train.wheel_mass_equivalent_kg * V0**2 / (2 * F0 * L0)
     # γ ∈ [Γ_L, Γ_U] needs no rows of its own: the envelope's two lower (or two upper) planes
     # together imply it wherever Ψ_U > Ψ_L.
     flat = np.flatnonzero(a.psi_upper - a.psi_lower < 1e-9)
@@ -198,10 +210,7 @@ def _adhesion_part(
     p.le(gam * a.psi_upper + psi_ * a.gamma_upper - a.psi_upper * a.gamma_upper - mu)
     p.le(mu - gam * a.psi_upper - psi_ * a.gamma_lower + a.psi_upper * a.gamma_lower)
     p.le(mu - gam * a.psi_lower - psi_ * a.gamma_upper + a.psi_lower * a.gamma_upper)
-    # Braking through all axles stays within their adhesion (the paper bounds f_ele only).
-    all_axles = a.safety_factor * train.mass_kg * G / F0 * a.gamma_peak
-    p.le(-(fel + fmec) - psi_ * all_axles)
-    handles = {"fel": fel, "vs": vs, "mu": mu}
+    handles = {"fel": fel, "vs": vs, "mu": mu, "psi": psi_}
     penalty = Affine.constant(0.0, 1)
     if a.wheelset == "paper":
         # ω̃ = ω R_w / V0: rim speed on the speed scale; βω̃ >= ω̃² relaxes βω = ω².
@@ -211,12 +220,11 @@ def _adhesion_part(
         p.eq(omega[ends] - u[ends])
         p.eq(beta[ends] - b[ends])
         p.eq(vs - ((omega[:-1] + omega[1:]) * 0.5 - ubar) * V0)
+        inertia = train.wheel_mass_equivalent_kg * V0**2 / (2 * F0 * L0)
         p.eq((fm - fel) * d - (beta[1:] - beta[:-1]) * inertia)
         handles.update(omega=omega, beta_omega=beta)
         weights = mesh.segment_m / mesh.segment_m.sum()
         penalty = (beta[1:] * (weights * a.penalty_lambda * 3.6e6 / E0)).sum()
-    else:
-        p.eq((fm - fel) * d - (b[1:] - b[:-1]) * inertia)
     # loss_i >= w_i vs_i² as a rotated cone on a new variable.
     loss = p.var(n)
     weight = a.loss_weight * mesh.segment_m / E0
