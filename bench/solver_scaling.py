@@ -65,8 +65,10 @@ def main() -> None:
     )
     cache = BoundsCache()
     print(f"{args.model} model, {Path(args.request).name}, median of {args.repeat}")
-    print(f"{'N':>6} {'expr ms':>8} {'build+compile ms':>17} {'clarabel ms':>12} "
-          f"{'total ms':>9} {'iters':>6} {'total/solve':>12} {'growth':>7}")
+    print(
+        f"{'N':>6} {'expr ms':>8} {'build+compile ms':>17} {'clarabel ms':>12} "
+        f"{'total ms':>9} {'iters':>6} {'total/solve':>12} {'growth':>7}"
+    )
     previous = None
     for n in SIZES:
         r = measure(request, n, args.repeat, cache)

@@ -115,10 +115,9 @@ def run_checks(
         - train.gravity_n(mesh.gradient_permille)
     )
     b_re = sol.b[0] + np.concatenate([[0.0], np.cumsum(2 * d * net / mass)])
-    residual = np.max(np.abs(np.sqrt(np.maximum(b_re, 0)) - v)) / max(v.max(), 1e-9)
-    checks.append(
-        _check("dynamics", residual, 5e-3, "re-integrated speed vs returned, max / max speed")
-    )
+    # In v² (kinetic energy): near a standstill √ turns a joule into a large speed error.
+    residual = np.max(np.abs(b_re - sol.b)) / max(float(sol.b.max()), 1e-9)
+    checks.append(_check("dynamics", residual, 5e-3, "re-integrated v² vs returned, max / max v²"))
 
     wg = train.powered_mass_kg * G
     mu_max = adhesion_coefficient_max(ph.rms_speed_mps, mesh.conditions)

@@ -12,6 +12,9 @@ class DataError(ValueError):
         super().__init__(message)
         self.field = field
 
+    def __reduce__(self) -> tuple[type, tuple[str, str]]:
+        return (type(self), (str(self), self.field))
+
 
 class InfeasibleKind(StrEnum):
     """Why no plan exists."""
@@ -35,6 +38,10 @@ class ProgramInfeasible(Exception):
         super().__init__(message)
         self.kind = kind
         self.minimum_running_time_s = minimum_running_time_s
+
+    def __reduce__(self) -> tuple[type, tuple[str, InfeasibleKind, float | None]]:
+        # Rebuild with every argument, so the error crosses a process boundary intact.
+        return (type(self), (str(self), self.kind, self.minimum_running_time_s))
 
 
 class NumericalSolverError(Exception):

@@ -48,6 +48,8 @@ MIN_LOSS_SPEED_MPS = 2.0
 TIGHTNESS_TOL = 1e-4
 """max |u² − b| / max b above which a plan with time to spare is re-solved at its arrival time."""
 BIND_MAX_SOLVES = 4
+TANGENT_SETTLED_MPS = 0.05
+"""Largest move (m/s) of the speed tangent between re-solves that counts as settled."""
 REFINE_TARGET_ERR = 0.01
 REFINE_MAX_SOLVES = 12
 WINDOW_SHRINK = 0.5
@@ -229,12 +231,16 @@ def _guide(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Speed and force per fine segment from a coarse conventional solve (tangent points)."""
     coarse = _mesh(request, train, boundary, mesh.nodes_m[0], coarse=True)
-    try:
-        sol = clock.run(_build(coarse, train, boundary, None), time_limit_s)
-    except Infeasible:
-        # Near the minimum the coarse mesh may be just too slow: guide by its fastest run.
-        fastest = replace(boundary, running_time_s=None)
-        sol = clock.run(_build(coarse, train, fastest, None), time_limit_s)
+    # Near the minimum the coarse mesh may be just too slow (guide by its fastest run), and a
+    # fine mesh with limits raised for hardest braking has no coarse twin (guide with soft limits).
+    fastest = replace(boundary, running_time_s=None)
+    for attempt in (boundary, fastest, replace(fastest, soft_speed_limits=True)):
+        try:
+            sol = clock.run(_build(coarse, train, attempt, None), time_limit_s)
+            break
+        except Infeasible:
+            if attempt.soft_speed_limits:
+                raise
     mids = 0.5 * (mesh.nodes_m[:-1] + mesh.nodes_m[1:])
     cmids = 0.5 * (coarse.nodes_m[:-1] + coarse.nodes_m[1:])
     rms = np.sqrt(np.maximum((sol.b[:-1] + sol.b[1:]) / 2, 0))
@@ -439,17 +445,21 @@ def _bind_timetable(
     those at the tangent of √b at the plan's own speeds (conservative, exact there) and fixes the
     running time to the plan's own arrival, so the time cone binds again.
     """
+    tangent: np.ndarray | None = None
     for _ in range(BIND_MAX_SOLVES):
         if boundary.running_time_s is None:
             break
         tight = np.max(np.abs(sol.u**2 - sol.b)) / max(float(sol.b.max()), 1e-9)
-        if tight < TIGHTNESS_TOL:
+        rms = np.sqrt(np.maximum((sol.b[:-1] + sol.b[1:]) / 2, 0))
+        # Until the tangent sits at the plan's own speeds, drag and envelope are slightly off.
+        settled = tangent is None or np.max(np.abs(rms - tangent)) < TANGENT_SETTLED_MPS
+        if tight < TIGHTNESS_TOL and settled:
             break
         v = np.sqrt(np.maximum(sol.b, 0))
         arrival = float(np.sum(2 * mesh.segment_m / np.maximum(v[:-1] + v[1:], 1e-9)))
         boundary = replace(boundary, running_time_s=min(arrival, boundary.running_time_s))
-        rms = np.sqrt(np.maximum((sol.b[:-1] + sol.b[1:]) / 2, 0))
-        sol = clock.run(_build(mesh, train, boundary, setup, rms), time_limit_s)
+        tangent = rms
+        sol = clock.run(_build(mesh, train, boundary, setup, tangent), time_limit_s)
     return boundary, sol
 
 
@@ -475,12 +485,42 @@ def _solve(
     return boundary, setup, sol
 
 
+def _hardest_braking(
+    request: PlanRequest,
+    train: TrainModel,
+    mesh: Mesh,
+    boundary: Boundary,
+    boxes: dict[str, tuple[ModeBox, bool]],
+    clock: _Clock,
+    time_limit_s: float,
+    warnings: list[str],
+) -> tuple[Boundary, AdhesionSetup | None, Solution]:
+    """A train too fast for a limit ahead: the hardest braking, then an ordinary plan.
+
+    Soft limits (excess at a dominant cost) find how slow the braking can get; the plan then
+    runs under limits raised to what that braking reaches, on time if it still can.
+    """
+    soft = replace(boundary, running_time_s=None, soft_speed_limits=True)
+    _, _, braking = _solve(request, train, mesh, soft, boxes, _Clock(), time_limit_s)
+    warnings.append(_overspeed_warning(mesh, braking))
+    # The raised limits stay soft: the second solve's tangents differ a little from the first's,
+    # and a hard limit a hair below its braking would be met through u < √b instead.
+    raised = _raise_limits(mesh, braking)
+    soft_on_time = replace(boundary, soft_speed_limits=True)
+    try:
+        return _solve(request, train, raised, soft_on_time, boxes, clock, time_limit_s)
+    except Infeasible:
+        warnings.append("the hardest braking costs time: the plan is the fastest run left")
+        fastest = replace(soft_on_time, running_time_s=None)
+        return _solve(request, train, raised, fastest, boxes, clock, time_limit_s)
+
+
 def _raise_limits(mesh: Mesh, braking: Solution) -> Mesh:
     """The mesh with each segment's limit raised to what the hardest braking reaches there."""
     v = np.sqrt(np.maximum(braking.b, 0))
     reach = np.maximum(v[:-1], v[1:])
     lim = mesh.speed_limit_mps
-    return replace(mesh, speed_limit_mps=np.where(reach > lim * (1 + 1e-4), reach + 0.01, lim))
+    return replace(mesh, speed_limit_mps=np.where(reach > lim * (1 + 1e-4), reach + 0.3, lim))
 
 
 def _overspeed_warning(mesh: Mesh, sol: Solution) -> str:
@@ -537,22 +577,12 @@ def plan(
         reason = _diagnose(request, train, mesh, boundary, boxes, time_limit_s)
         if not (allow_overspeed and reason.kind is InfeasibleKind.start_speed):
             raise reason from None
-        # Hardest braking first (limits soft, excess at a dominant cost), then an ordinary plan
-        # under limits raised to what that braking reaches.
-        soft = replace(boundary, running_time_s=None, soft_speed_limits=True)
-        _, _, braking = _solve(request, train, mesh, soft, boxes, _Clock(), time_limit_s)
-        warnings.append(_overspeed_warning(mesh, braking))
-        raised = _raise_limits(mesh, braking)
         try:
-            boundary, setup, sol = _solve(
-                request, train, raised, boundary, boxes, clock, time_limit_s
+            boundary, setup, sol = _hardest_braking(
+                request, train, mesh, boundary, boxes, clock, time_limit_s, warnings
             )
         except Infeasible:
-            boundary = replace(boundary, running_time_s=None)
-            boundary, setup, sol = _solve(
-                request, train, raised, boundary, boxes, clock, time_limit_s
-            )
-            warnings.append("the hardest braking costs time: the plan is the fastest run left")
+            raise reason from None
     err = _mccormick_error(mesh, train, setup, sol) if setup is not None else None
 
     loss = creep_loss_j(mesh, setup, sol)

@@ -1,0 +1,31 @@
+# EETC advisory service: `docker build -t eetc . && docker run -p 8000:8000 -v eetc-data:/data eetc`
+
+FROM python:3.11-slim AS build
+ENV PIP_NO_CACHE_DIR=1 PIP_DISABLE_PIP_VERSION_CHECK=1
+WORKDIR /app
+COPY pyproject.toml README.md ./
+COPY schemas schemas
+COPY solver solver
+COPY service service
+# Editable, so that the packages find examples/ next to them (OpenAPI examples, CLI defaults).
+RUN python -m venv /opt/venv && /opt/venv/bin/pip install -e .
+COPY examples examples
+
+FROM python:3.11-slim
+ENV PATH=/opt/venv/bin:$PATH \
+    PYTHONDONTWRITEBYTECODE=1 \
+    PYTHONUNBUFFERED=1 \
+    EETC_HOST=0.0.0.0 \
+    EETC_PORT=8000 \
+    EETC_PLAN_STORE_PATH=/data/eetc-plans.sqlite3
+RUN useradd --system --uid 10001 --no-create-home --home-dir /app eetc \
+    && mkdir /data && chown eetc /data
+COPY --from=build /opt/venv /opt/venv
+COPY --from=build /app /app
+WORKDIR /app
+USER eetc
+VOLUME /data
+EXPOSE 8000
+HEALTHCHECK --interval=30s --timeout=5s --start-period=60s --retries=3 \
+    CMD ["python", "-c", "import os, urllib.request; urllib.request.urlopen('http://127.0.0.1:' + os.environ.get('EETC_PORT', '8000') + '/health', timeout=4)"]
+CMD ["eetc", "serve"]

@@ -1,0 +1,172 @@
+"""Prometheus metrics, the recent solve-time window and the request clock middleware."""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from collections.abc import Callable, Iterable, Iterator
+
+from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, generate_latest
+from prometheus_client.core import CounterMetricFamily, Metric
+from prometheus_client.registry import Collector
+from pydantic import BaseModel
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+from solver.bounds import DEFAULT_CACHE
+
+RECEIVED_AT = "eetc.received_at"
+"""Scope key: `time.perf_counter()` when the request arrived (the deadline counts from it)."""
+
+LATENCY_BUCKETS_S = (0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1, 2.5, 5, 10, 20, 30, 60)
+TIMING_WINDOW = 1_000
+"""Solves kept for the `/timing` percentiles."""
+
+
+class TimingReport(BaseModel):
+    """Percentiles of the recent solve times (ms); null while no solve has run."""
+
+    count: int
+    window: int
+    p50_ms: float | None
+    p95_ms: float | None
+    p99_ms: float | None
+
+
+class SolveTimes:
+    """The last `window` solve times (ms) and their nearest-rank percentiles."""
+
+    def __init__(self, window: int = TIMING_WINDOW) -> None:
+        self._times: deque[float] = deque(maxlen=window)
+
+    def add(self, ms: float) -> None:
+        self._times.append(ms)
+
+    def percentile(self, p: float) -> float | None:
+        """The p-th percentile (ms), nearest rank; None when empty."""
+        if not self._times:
+            return None
+        ordered = sorted(self._times)
+        return ordered[max(math.ceil(p / 100 * len(ordered)) - 1, 0)]
+
+    def report(self) -> TimingReport:
+        return TimingReport(
+            count=len(self._times),
+            window=self._times.maxlen or 0,
+            p50_ms=self.percentile(50),
+            p95_ms=self.percentile(95),
+            p99_ms=self.percentile(99),
+        )
+
+
+class _BoundCacheCollector(Collector):
+    """Bound-cache hits and misses summed over this process and every solver process."""
+
+    def __init__(self, workers: dict[int, tuple[int, int]]) -> None:
+        self._workers = workers
+
+    def collect(self) -> Iterator[Metric]:
+        hits = DEFAULT_CACHE.hits + sum(h for h, _ in self._workers.values())
+        misses = DEFAULT_CACHE.misses + sum(m for _, m in self._workers.values())
+        yield CounterMetricFamily(
+            "eetc_bound_cache_hits", "McCormick bound-cache hits (all processes).", value=hits
+        )
+        yield CounterMetricFamily(
+            "eetc_bound_cache_misses", "McCormick bound-cache misses (all processes).", value=misses
+        )
+
+
+class ServiceMetrics:
+    """The service's metrics in their own registry (so that every app instance has its own)."""
+
+    def __init__(self) -> None:
+        self.registry = CollectorRegistry()
+        self.requests = Counter(
+            "eetc_http_requests",
+            "HTTP requests by route, method and status.",
+            ["route", "method", "status"],
+            registry=self.registry,
+        )
+        self.latency = Histogram(
+            "eetc_http_request_duration_seconds",
+            "HTTP request latency by route and method (s).",
+            ["route", "method"],
+            buckets=LATENCY_BUCKETS_S,
+            registry=self.registry,
+        )
+        self.solve_seconds = Histogram(
+            "eetc_solve_duration_seconds",
+            "Planner time per solved plan by model (s).",
+            ["model"],
+            buckets=LATENCY_BUCKETS_S,
+            registry=self.registry,
+        )
+        self.solver_outcomes = Counter(
+            "eetc_solver_outcomes",
+            "Solver outcomes: plan statuses and failure kinds.",
+            ["status"],
+            registry=self.registry,
+        )
+        self.in_flight = Gauge(
+            "eetc_solves_in_flight", "Solves running now.", registry=self.registry
+        )
+        self.worker_cache: dict[int, tuple[int, int]] = {}
+        """Last bound-cache (hits, misses) each solver process reported, by pid."""
+        self.registry.register(_BoundCacheCollector(self.worker_cache))
+        self.solve_times = SolveTimes()
+
+    def track_in_flight(self, count: Callable[[], int]) -> None:
+        """Read the in-flight gauge from `count` at every scrape."""
+        self.in_flight.set_function(lambda: float(count()))
+
+    def observe_solve(self, model: str, status: str, total_ms: float) -> None:
+        """Count a plan and record its planner time."""
+        self.solver_outcomes.labels(status=status).inc()
+        self.solve_seconds.labels(model=model).observe(total_ms / 1e3)
+        self.solve_times.add(total_ms)
+
+    def render(self) -> bytes:
+        """The Prometheus text exposition."""
+        return generate_latest(self.registry)
+
+
+class MetricsMiddleware:
+    """Pure ASGI: stamps the arrival time, counts every request and its latency per route path.
+
+    `paths` are the service's route paths, for requests answered before routing (413).
+    """
+
+    def __init__(self, app: ASGIApp, metrics: ServiceMetrics, paths: Iterable[str]) -> None:
+        self.app = app
+        self.metrics = metrics
+        self.paths = frozenset(paths)
+
+    def _route(self, scope: Scope) -> str:
+        route = scope.get("route")
+        if route is not None:
+            return str(route.path)
+        # Unknown paths share one label, so that scanners cannot blow up the series count.
+        return scope["path"] if scope["path"] in self.paths else "unmatched"
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        started = time.perf_counter()
+        scope[RECEIVED_AT] = started
+        status = 500
+
+        async def recording_send(message: Message) -> None:
+            nonlocal status
+            if message["type"] == "http.response.start":
+                status = message["status"]
+            await send(message)
+
+        try:
+            await self.app(scope, receive, recording_send)
+        finally:
+            route, method = self._route(scope), scope["method"]
+            self.metrics.requests.labels(route=route, method=method, status=str(status)).inc()
+            self.metrics.latency.labels(route=route, method=method).observe(
+                time.perf_counter() - started
+            )

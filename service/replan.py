@@ -1,0 +1,67 @@
+"""Re-plan orchestration: the rest of the run from a measured state, on time or late."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+from schemas.plan import PlanRequest, PlanStatus
+from schemas.replan import RunState
+from solver.bounds import DEFAULT_CACHE, BoundsCache
+from solver.errors import InfeasibleKind, ProgramInfeasible
+from solver.planner import PlanOutcome, RunStart, plan
+
+
+def replan(
+    request: PlanRequest,
+    state: RunState,
+    *,
+    plan_id: str,
+    replanned_from: str | None,
+    time_limit_s: float,
+    cache: BoundsCache = DEFAULT_CACHE,
+) -> PlanOutcome:
+    """Plan from `state` to the line end in the time left (`running_time_s − elapsed_s`).
+
+    `request` already carries the new rail conditions. When the time left is below the minimum
+    the answer is the fastest run, `status: delayed`, with `predicted_delay_s` (s). A train too
+    fast to brake for a limit ahead gets the hardest braking the train allows and a warning.
+    Raises `ProgramInfeasible` when no run from the state exists (a grade it cannot climb).
+    """
+    start = RunStart(
+        position_m=state.position_m, speed_mps=state.speed_mps, elapsed_s=state.elapsed_s
+    )
+    remaining_s = request.timetable.running_time_s - state.elapsed_s
+    common: dict[str, Any] = {
+        "start": start,
+        "cache": cache,
+        "time_limit_s": time_limit_s,
+        "plan_id": plan_id,
+        "allow_overspeed": True,
+    }
+    if remaining_s > 0:
+        try:
+            outcome = plan(request, running_time_s=remaining_s, **common)
+            return _with(outcome, replanned_from=replanned_from)
+        except ProgramInfeasible as exc:
+            if exc.kind is not InfeasibleKind.running_time:
+                raise
+    fastest = plan(request, minimum_time=True, **common)
+    # The minimum is rounded up by the planner, so a run just at it may come out a hair early.
+    delay_s = max(fastest.response.running_time_s - remaining_s, 0.0)
+    return _with(
+        fastest,
+        replanned_from=replanned_from,
+        status=PlanStatus.delayed,
+        predicted_delay_s=delay_s,
+        warnings=[
+            *fastest.response.warnings,
+            f"{max(remaining_s, 0):.0f} s are left but the rest of the line takes at least "
+            f"{fastest.response.running_time_s:.0f} s: this is the fastest run, arriving "
+            f"{delay_s:.0f} s late",
+        ],
+    )
+
+
+def _with(outcome: PlanOutcome, **update: Any) -> PlanOutcome:
+    return dataclasses.replace(outcome, response=outcome.response.model_copy(update=update))

@@ -1,0 +1,103 @@
+"""Solver processes behind the routes: a bounded number of solves in flight, off the event loop.
+
+Processes, not threads: cvxpy's compile holds the GIL (Clarabel releases it only while it
+iterates), so solver threads contend with each other and with the event loop. Measured with
+bench/service_latency.py against uvicorn on 127.0.0.1, 2 solvers on 2 shared cores (another
+job held about one core), median of 3 runs of 40 requests:
+  /plan examples/short_line.json (100 segments), concurrency 2:
+    ThreadPoolExecutor   ≈ 32 req/s, p50 61 ms, p95 75 ms
+    ProcessPoolExecutor  ≈ 41 req/s, p50 46 ms, p95 59 ms
+  /plan examples/line_100km_wet.json (1 000 segments), concurrency 2, 8 requests:
+    threads ≈ 4.0 req/s, p50 ≈ 460 ms; processes ≈ 4.4 req/s, p50 ≈ 440 ms
+  worst /health latency while 2 × 100 km plans run: threads 57–94 ms, processes 12–17 ms.
+The cost of processes is about 2 s of start-up (each imports cvxpy and warms its bounds).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import multiprocessing
+from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
+
+from service import worker
+from service.limits import SolveSlots
+from service.worker import Failed, PlanJob, Solved
+
+
+class Overloaded(Exception):
+    """Every solve slot is taken."""
+
+
+class SolverUnavailable(Exception):
+    """The solver processes are not running (starting, or restarting after a crash)."""
+
+
+class SolverPool:
+    """`capacity` solver processes and as many solve slots; 0 means the service cannot solve."""
+
+    def __init__(self, capacity: int) -> None:
+        self.slots = SolveSlots(capacity)
+        self.warm_modes: tuple[str, ...] = ()
+        self._executor: ProcessPoolExecutor | None = None
+
+    @property
+    def ready(self) -> bool:
+        """Every solver process has started and warmed its bound cache."""
+        return self._executor is not None and bool(self.warm_modes)
+
+    async def start(self) -> None:
+        """Start the processes and wait until every one has warmed its bound cache."""
+        if self.slots.capacity == 0:
+            return
+        context = multiprocessing.get_context("spawn")  # a fork could inherit held locks
+        started = context.Barrier(self.slots.capacity)
+        self._executor = ProcessPoolExecutor(
+            max_workers=self.slots.capacity,
+            mp_context=context,
+            initializer=worker.start_process,
+            initargs=(started,),
+        )
+        # Submitted together, each job spawns its own process; the barrier holds them all.
+        jobs = [self._executor.submit(worker.warmed_modes) for _ in range(self.slots.capacity)]
+        modes = await asyncio.gather(*(asyncio.wrap_future(f) for f in jobs))
+        self.warm_modes = tuple(str(m) for m in modes[0])
+
+    async def run(self, job: PlanJob) -> Solved | Failed:
+        """Solve `job` in a solver process.
+
+        Raises `Overloaded` when every slot is taken, `SolverUnavailable` when no process runs.
+        A cancelled caller does not free the slot early: it frees when the solve really ends.
+        """
+        if not self.slots.try_acquire():
+            raise Overloaded
+        executor = self._executor
+        if executor is None or not self.ready:
+            self.slots.release()
+            raise SolverUnavailable
+        try:
+            future: Future[Solved | Failed] = executor.submit(worker.run, job)
+        except BrokenProcessPool:
+            self.slots.release()
+            await self._restart(executor)
+            raise SolverUnavailable from None
+        future.add_done_callback(lambda _: self.slots.release())
+        try:
+            return await asyncio.wrap_future(future)
+        except BrokenProcessPool:
+            await self._restart(executor)
+            raise SolverUnavailable from None
+
+    async def _restart(self, broken: ProcessPoolExecutor) -> None:
+        if self._executor is broken:
+            self.warm_modes = ()
+            broken.shutdown(wait=False, cancel_futures=True)
+            await self.start()
+
+    def close(self) -> None:
+        """Stop the processes after the solves that are running (queued ones are dropped)."""
+        if self._executor is not None:
+            self._executor.shutdown(wait=True, cancel_futures=True)
+            # Dropping the executor frees the start barrier's semaphores before exit.
+            self._executor = None
+            self.warm_modes = ()

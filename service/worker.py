@@ -1,0 +1,134 @@
+"""Solver jobs as the solver processes run them: a request in, JSON out, known errors as values.
+
+Runs in child processes, so it imports no web framework; results are plain picklable data
+(the solver's exceptions carry constructor arguments that do not survive pickling).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from enum import StrEnum
+from threading import Barrier
+
+from schemas.line import RailCondition
+from schemas.plan import PlanRequest, Timings
+from schemas.replan import RunState
+from schemas.train import CRH380AL
+from service.replan import replan
+from solver.bounds import DEFAULT_CACHE
+from solver.errors import DataError, NumericalSolverError, ProgramInfeasible, SolverTimeLimitError
+from solver.planner import plan
+from solver.train import TrainModel
+
+WARM_MODES = (RailCondition.dry, RailCondition.low_adhesion)
+"""Rail modes whose CRH380AL bounds every process computes before it serves."""
+WARM_SAFETY_FACTOR = 0.9
+STARTUP_TIMEOUT_S = 120.0
+"""How long a solver process waits for the others to start (s)."""
+
+
+@dataclass(frozen=True)
+class PlanJob:
+    """One plan (`state` None) or re-plan (from `state`) to solve."""
+
+    request: PlanRequest
+    plan_id: str
+    time_limit_s: float
+    state: RunState | None = None
+    replanned_from: str | None = None
+
+
+@dataclass(frozen=True)
+class Solved:
+    """A checked plan, serialised where it was made."""
+
+    plan_id: str
+    status: str
+    model: str
+    timings_ms: Timings
+    response_json: str
+    request_json: str
+    windows_json: str
+    cache_counts: tuple[int, int]
+    """This process's bound-cache (hits, misses) after the solve."""
+    pid: int
+
+
+class FailureKind(StrEnum):
+    """Why a job has no plan (the solver's error classes)."""
+
+    infeasible = "infeasible"
+    time_limit = "time_limit"
+    numerical = "numerical"
+    data = "data"
+
+
+@dataclass(frozen=True)
+class Failed:
+    """No plan, and why."""
+
+    kind: FailureKind
+    message: str
+    infeasible_kind: str | None = None
+    minimum_running_time_s: float | None = None
+    field: str = ""
+
+
+_warmed: tuple[RailCondition, ...] = ()
+
+
+def start_process(started: Barrier) -> None:
+    """Process initializer: warm the bound cache, then wait until every solver process has."""
+    global _warmed
+    train = TrainModel.from_spec(CRH380AL)
+    for condition in WARM_MODES:
+        DEFAULT_CACHE.get(train, condition, WARM_SAFETY_FACTOR)
+    _warmed = WARM_MODES
+    started.wait(STARTUP_TIMEOUT_S)
+
+
+def warmed_modes() -> tuple[RailCondition, ...]:
+    """The rail modes whose bounds this process holds from its start."""
+    return _warmed
+
+
+def run(job: PlanJob) -> Solved | Failed:
+    """Solve a job; solver errors come back as `Failed`."""
+    try:
+        if job.state is None:
+            outcome = plan(job.request, plan_id=job.plan_id, time_limit_s=job.time_limit_s)
+        else:
+            outcome = replan(
+                job.request,
+                job.state,
+                plan_id=job.plan_id,
+                replanned_from=job.replanned_from,
+                time_limit_s=job.time_limit_s,
+            )
+    except ProgramInfeasible as exc:
+        return Failed(
+            FailureKind.infeasible,
+            str(exc),
+            infeasible_kind=exc.kind.value,
+            minimum_running_time_s=exc.minimum_running_time_s,
+        )
+    except SolverTimeLimitError as exc:
+        return Failed(FailureKind.time_limit, str(exc))
+    except NumericalSolverError as exc:
+        return Failed(FailureKind.numerical, str(exc))
+    except DataError as exc:
+        return Failed(FailureKind.data, str(exc), field=exc.field)
+    response = outcome.response
+    return Solved(
+        plan_id=response.plan_id,
+        status=response.status.value,
+        model=response.model.value,
+        timings_ms=response.timings_ms,
+        response_json=response.model_dump_json(),
+        request_json=job.request.model_dump_json(),
+        windows_json=json.dumps(outcome.windows),
+        cache_counts=(DEFAULT_CACHE.hits, DEFAULT_CACHE.misses),
+        pid=os.getpid(),
+    )

@@ -1,0 +1,152 @@
+"""The real server (uvicorn subprocess on 127.0.0.1): re-plans survive a restart; /health stays
+responsive while the solver processes are saturated."""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import httpx
+import numpy as np
+import pytest
+
+from schemas.plan import PlanRequest
+
+ROOT = Path(__file__).resolve().parents[2]
+STARTUP_TIMEOUT_S = 60.0
+STATE_AT_M = 5_000.0
+"""Mid-line on the 10 km reference line."""
+NEW_WET_SPAN = (1_000.0, 8_000.0)
+"""After the dry → wet message: the wet stretch now reaches 4 km further, past the train."""
+SOLVING_CLIENTS = 2
+"""One per solver process (and core), each sending its plans back to back."""
+PLANS_PER_CLIENT = 4
+
+
+class LiveServer:
+    """`python -m uvicorn service.app:app` on 127.0.0.1 with its plan store in a temp dir."""
+
+    def __init__(self, tmp: Path) -> None:
+        self.tmp = tmp
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            self.port = s.getsockname()[1]
+        self.url = f"http://127.0.0.1:{self.port}"
+        self.proc: subprocess.Popen[bytes] | None = None
+
+    def start(self) -> None:
+        env = {
+            **os.environ,
+            "EETC_PLAN_STORE_PATH": str(self.tmp / "plans.sqlite3"),
+            "EETC_MAX_CONCURRENT_SOLVES": "2",
+        }
+        cmd = [sys.executable, "-m", "uvicorn", "service.app:app", "--host", "127.0.0.1"]
+        cmd += ["--port", str(self.port), "--log-level", "warning"]
+        log = (self.tmp / "server.log").open("ab")
+        self.proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=log, stderr=log)
+        deadline = time.monotonic() + STARTUP_TIMEOUT_S
+        while time.monotonic() < deadline:
+            assert self.proc.poll() is None, (self.tmp / "server.log").read_text()
+            try:
+                if httpx.get(f"{self.url}/ready", timeout=2).status_code == 200:
+                    return
+            except httpx.TransportError:
+                pass
+            time.sleep(0.2)
+        pytest.fail(f"the server was not ready within {STARTUP_TIMEOUT_S:g} s")
+
+    def stop(self) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.terminate()
+            self.proc.wait(timeout=30)
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer]:
+    live = LiveServer(tmp_path_factory.mktemp("live"))
+    live.start()
+    try:
+        yield live
+    finally:
+        live.stop()
+
+
+def _post(url: str, body: dict[str, Any]) -> dict[str, Any]:
+    response = httpx.post(url, json=body, timeout=60)
+    assert response.status_code == 200, response.text
+    return dict(response.json())
+
+
+def _state_at(plan: dict[str, Any], position_m: float) -> dict[str, float]:
+    nodes = plan["profile"]["nodes"]
+    k = int(np.argmin(np.abs(np.asarray(nodes["position_m"]) - position_m)))
+    return {
+        "position_m": nodes["position_m"][k],
+        "speed_mps": nodes["speed_mps"][k],
+        "elapsed_s": nodes["time_s"][k],
+    }
+
+
+def test_replan_by_id_is_the_same_after_a_restart(
+    server: LiveServer, request_factory: Callable[..., PlanRequest]
+) -> None:
+    wet = request_factory(rail_conditions=[(1_000.0, 4_000.0, "wet")])
+    planned = _post(f"{server.url}/plan", wet.model_dump(mode="json"))
+    replan_body = {
+        "plan_id": planned["plan_id"],
+        "state": _state_at(planned, STATE_AT_M),
+        "rail_conditions": [
+            {"start_m": a, "end_m": b, "condition": "wet"} for a, b in [NEW_WET_SPAN]
+        ],
+    }
+    before = _post(f"{server.url}/replan", replan_body)
+
+    server.stop()
+    server.start()
+
+    after = _post(f"{server.url}/replan", replan_body)
+    assert after["plan_id"] != before["plan_id"]
+    assert after["replanned_from"] == before["replanned_from"] == planned["plan_id"]
+    assert after["status"] == before["status"] == "optimal"
+    assert after["energy_kwh"] == pytest.approx(before["energy_kwh"], rel=1e-9)
+    assert after["profile"] == before["profile"]
+    # The first re-plan was stored too: it can be re-planned from after the restart.
+    again = {**replan_body, "plan_id": before["plan_id"]}
+    assert _post(f"{server.url}/replan", again)["replanned_from"] == before["plan_id"]
+
+
+def test_health_answers_while_the_solvers_are_busy(
+    server: LiveServer, request_factory: Callable[..., PlanRequest]
+) -> None:
+    body = request_factory(segment_length_m=10).model_dump(mode="json")
+    statuses: list[int] = []
+
+    def client() -> None:
+        with httpx.Client(timeout=60) as c:
+            for _ in range(PLANS_PER_CLIENT):
+                statuses.append(c.post(f"{server.url}/plan", json=body).status_code)
+
+    clients = [threading.Thread(target=client) for _ in range(SOLVING_CLIENTS)]
+    for t in clients:
+        t.start()
+    latencies_ms = []
+    with httpx.Client(timeout=10) as c:
+        while any(t.is_alive() for t in clients):
+            started = time.perf_counter()
+            assert c.get(f"{server.url}/health").status_code == 200
+            latencies_ms.append(1e3 * (time.perf_counter() - started))
+            time.sleep(0.02)
+    for t in clients:
+        t.join()
+    assert statuses == [200] * SOLVING_CLIENTS * PLANS_PER_CLIENT
+    print(
+        f"\n/health during {len(statuses)} plans: worst {max(latencies_ms):.1f} ms, "
+        f"median {float(np.median(latencies_ms)):.1f} ms over {len(latencies_ms)} probes"
+    )

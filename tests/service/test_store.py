@@ -1,0 +1,95 @@
+"""The SQLite plan store: put/get, bounded size, persistence, concurrent writers."""
+
+from __future__ import annotations
+
+import dataclasses
+import sqlite3
+import threading
+from pathlib import Path
+
+import pytest
+
+from service.store import PlanRecord, PlanStore, SqlitePlanStore
+
+
+def _record(k: int) -> PlanRecord:
+    return PlanRecord(
+        plan_id=f"plan-{k}",
+        request_json=f'{{"k": {k}}}',
+        windows_json='{"psi_lower": [0.5]}',
+        response_json=f'{{"plan_id": "plan-{k}"}}',
+        created_at=1_700_000_000.0 + k,
+    )
+
+
+@pytest.fixture
+def path(tmp_path: Path) -> Path:
+    return tmp_path / "plans.sqlite3"
+
+
+def test_put_then_get(path: Path) -> None:
+    store: PlanStore = SqlitePlanStore(path)
+    store.put(_record(1))
+    assert store.get("plan-1") == _record(1)
+    assert store.get("plan-2") is None
+    assert store.count() == 1
+
+
+def test_put_same_id_replaces(path: Path) -> None:
+    store = SqlitePlanStore(path)
+    store.put(_record(1))
+    newer = dataclasses.replace(_record(1), response_json="{}")
+    store.put(newer)
+    assert store.get("plan-1") == newer
+    assert store.count() == 1
+
+
+def test_oldest_plans_are_evicted(path: Path) -> None:
+    store = SqlitePlanStore(path, max_plans=3)
+    for k in range(5):
+        store.put(_record(k))
+    assert store.count() == 3
+    assert [store.get(f"plan-{k}") is not None for k in range(5)] == [
+        False,
+        False,
+        True,
+        True,
+        True,
+    ]
+
+
+def test_plans_survive_a_restart(path: Path) -> None:
+    store = SqlitePlanStore(path)
+    for k in range(3):
+        store.put(_record(k))
+    store.close()
+    reopened = SqlitePlanStore(path)
+    assert reopened.count() == 3
+    assert reopened.get("plan-2") == _record(2)
+
+
+def test_store_runs_in_wal_mode(path: Path) -> None:
+    SqlitePlanStore(path).put(_record(0))
+    with sqlite3.connect(path) as conn:
+        assert conn.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
+
+
+def test_concurrent_writers_lose_nothing(path: Path) -> None:
+    store = SqlitePlanStore(path, max_plans=1_000)
+
+    def write(offset: int) -> None:
+        for k in range(offset, offset + 50):
+            store.put(_record(k))
+            assert store.get(f"plan-{k}") is not None
+
+    threads = [threading.Thread(target=write, args=(100 * t,)) for t in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert store.count() == 200
+
+
+def test_max_plans_must_be_positive(path: Path) -> None:
+    with pytest.raises(ValueError, match="max_plans"):
+        SqlitePlanStore(path, max_plans=0)
