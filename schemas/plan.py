@@ -238,3 +238,13 @@ class MinimumTimeResponse(WireModel):
     minimum_running_time_s: PositiveFinite
     model: ModelKind
     segments: int
+
+
+def check_plan_source(plan_id: str | None, plan_request: PlanRequest | None) -> None:
+    """A re-plan or simulation names its plan exactly once: by `plan_id` or inline."""
+    if (plan_id is None) == (plan_request is None):
+        given = "both are set" if plan_id is not None else "neither is set"
+        raise ValueError(
+            f"plan_id: give exactly one of plan_id (a stored plan) or plan_request (the plan "
+            f"inline): {given}"
+        )

@@ -8,7 +8,7 @@ from pydantic import Field, model_validator
 
 from schemas.base import MAX_LIST_LENGTH, NonNegativeFinite, WireModel
 from schemas.line import RailConditionSpan, check_rail_conditions
-from schemas.plan import PlanRequest
+from schemas.plan import PlanRequest, check_plan_source
 
 PlanId = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[0-9A-Za-z_-]+$")]
 CreepSpeed = Annotated[float | None, Field(gt=0, le=20, allow_inf_nan=False)]
@@ -60,12 +60,7 @@ class SimulateRequest(WireModel):
 
     @model_validator(mode="after")
     def _check_plan(self) -> SimulateRequest:
-        if (self.plan_id is None) == (self.plan_request is None):
-            given = "both are set" if self.plan_id is not None else "neither is set"
-            raise ValueError(
-                f"plan_id: give exactly one of plan_id (a stored plan) or plan_request (the plan "
-                f"inline): {given}"
-            )
+        check_plan_source(self.plan_id, self.plan_request)
         if self.plan_request is not None:
             self.check_against(self.plan_request)
         return self

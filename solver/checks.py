@@ -38,7 +38,7 @@ def plan_physics(mesh: Mesh, sol: Solution) -> PlanPhysics:
     return PlanPhysics(
         speed_mps=v,
         segment_time_s=2 * d / np.maximum(v[:-1] + v[1:], 1e-9),
-        rms_speed_mps=np.sqrt(np.maximum((sol.b[:-1] + sol.b[1:]) / 2, 0.0)),
+        rms_speed_mps=sol.rms_speed_mps,
         accel_mps2=np.diff(sol.b) / (2 * d),
     )
 

@@ -269,6 +269,11 @@ class Solution:
     compile_s: float
     extras: dict[str, np.ndarray] = field(default_factory=dict)
 
+    @property
+    def rms_speed_mps(self) -> np.ndarray:
+        """√b̄ per segment: the speed at which the adhesion limit holds (m/s)."""
+        return np.sqrt(np.maximum((self.b[:-1] + self.b[1:]) / 2, 0.0))
+
 
 def extract(built: Built, status: str) -> Solution:
     """Read the variables of a solved problem back into SI units."""

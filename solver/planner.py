@@ -243,7 +243,7 @@ def _guide(
                 raise
     mids = 0.5 * (mesh.nodes_m[:-1] + mesh.nodes_m[1:])
     cmids = 0.5 * (coarse.nodes_m[:-1] + coarse.nodes_m[1:])
-    rms = np.sqrt(np.maximum((sol.b[:-1] + sol.b[1:]) / 2, 0))
+    rms = sol.rms_speed_mps
     speed = np.interp(mids, cmids, rms)
     force = np.interp(mids, cmids, sol.adhesion_force_n)
     return speed, force
@@ -277,7 +277,7 @@ def _adhesion_solve(
     )
     if fastest.tau.sum() > boundary.running_time_s:
         raise Infeasible(f"minimum {fastest.tau.sum():.3f} s")
-    v = np.sqrt(np.maximum((fastest.b[:-1] + fastest.b[1:]) / 2, 0))
+    v = fastest.rms_speed_mps
     setup = _adhesion_setup(
         mesh, train, boxes, request, v, fastest.adhesion_force_n, motor_share(fastest), cap
     )
@@ -348,7 +348,7 @@ def _mccormick_error(
 ) -> tuple[float, float]:
     """err_ave and err_max of paper eq. 41–42: μ_model vs ψ(v)·γ(vs_model)."""
     mu = sol.adhesion_force_n / (setup.safety_factor * train.powered_mass_kg * G)
-    v = np.sqrt(np.maximum((sol.b[:-1] + sol.b[1:]) / 2, 0))
+    v = sol.rms_speed_mps
     real = np.empty(mesh.n)
     for cond, m in mode_masks(mesh.conditions).items():
         real[m] = psi(v[m]) * creep_curve(cond).gamma(sol.creep_model_mps[m])
@@ -375,7 +375,7 @@ def _refine(
         _, err_max = _mccormick_error(mesh, train, setup, sol)
         if err_max < REFINE_TARGET_ERR:
             break
-        v = np.sqrt(np.maximum((sol.b[:-1] + sol.b[1:]) / 2, 0))
+        v = sol.rms_speed_mps
         q0, q1 = psi_tangent_in_b(v)
         psi_now = q0 + q1 * v**2
         mu = sol.adhesion_force_n / (k * wg)
@@ -450,7 +450,7 @@ def _bind_timetable(
         if boundary.running_time_s is None:
             break
         tight = np.max(np.abs(sol.u**2 - sol.b)) / max(float(sol.b.max()), 1e-9)
-        rms = np.sqrt(np.maximum((sol.b[:-1] + sol.b[1:]) / 2, 0))
+        rms = sol.rms_speed_mps
         # Until the tangent sits at the plan's own speeds, drag and envelope are slightly off.
         settled = tangent is None or np.max(np.abs(rms - tangent)) < TANGENT_SETTLED_MPS
         if tight < TIGHTNESS_TOL and settled:

@@ -49,6 +49,7 @@ from schemas.line import RailConditionSpan
 from schemas.plan import PlanRequest, PlanResponse
 from schemas.simulate import AntiSlipOptions, SimulateResponse, SimulationSeries
 from solver.adhesion import PSI_C1, PSI_C2, PSI_C3, creep_curve
+from solver.errors import SolverTimeLimitError
 from solver.mesh import CURVE_RESISTANCE_PERMILLE_M, condition_at
 from solver.train import G, TrainModel
 
@@ -62,6 +63,8 @@ TIMEOUT_FACTOR = 1.5
 """The run is cut at this multiple of the plan's running time."""
 ENVELOPE_GRID_MPS = 0.01
 """Speed step of the precomputed motor-envelope tables (m/s)."""
+TIME_CHECK_STEPS = 4096
+"""The wall-time limit is checked every this many steps."""
 NEWTON_TOL_MPS = 1e-10
 NEWTON_MAX_ITER = 30
 _PSI_NORM = PSI_C1 + PSI_C2 / PSI_C3
@@ -104,11 +107,13 @@ def simulate(
     sample_s: float = 1.0,
     kp_n_per_mps: float | None = None,
     ki_n_per_m: float | None = None,
+    time_limit_s: float | None = None,
 ) -> SimulateResponse:
     """Track `plan` in time on `rail_conditions` (None: the request's); see the module docstring.
 
     `step_s` ≤ 0.01 s (the creep is stiff); series sampled every `sample_s` plus the final state.
-    Gains default to Kp = 0.2 M_eff N/(m/s), Ki = 0.05 Kp N/m.
+    Gains default to Kp = 0.2 M_eff N/(m/s), Ki = 0.05 Kp N/m. Raises `SolverTimeLimitError` when
+    the run takes more than `time_limit_s` of wall time (None: no limit).
     """
     started = time.perf_counter()
     if not 0 < step_s <= 0.01:
@@ -387,6 +392,16 @@ def simulate(
             break
         if steps % every == 0:
             record(v_ref, f_mot, f_adh, f_mec)
+        if (
+            time_limit_s is not None
+            and steps % TIME_CHECK_STEPS == 0
+            and time.perf_counter() - started > time_limit_s
+        ):
+            raise SolverTimeLimitError(
+                f"the simulation ran out of its time limit of {time_limit_s:g} s at {s:.0f} m, "
+                f"{t:.0f} s into the run: give a larger step_s (at most 0.01 s) or simulate a "
+                "shorter run"
+            )
 
     record(v_ref, f_mot, f_adh, f_mec)
     warnings = []
