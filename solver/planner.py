@@ -64,6 +64,33 @@ class RunStart:
     elapsed_s: float = 0.0
 
 
+@dataclass(frozen=True)
+class StandingPlan:
+    """The plan a re-plan replaces: its speeds and forces place the ψ tangents and creep slopes,
+    so a re-plan in cached rail modes is a single adhesion solve."""
+
+    segment_mid_m: np.ndarray
+    speed_mps: np.ndarray
+    force_n: np.ndarray
+
+    @classmethod
+    def from_response(cls, response: PlanResponse) -> StandingPlan:
+        seg = response.profile.segments
+        return cls(
+            segment_mid_m=(np.asarray(seg.start_m) + np.asarray(seg.end_m)) / 2,
+            speed_mps=np.asarray(seg.speed_mps),
+            force_n=np.asarray(seg.adhesion_force_n),
+        )
+
+    def on(self, mesh: Mesh) -> tuple[np.ndarray, np.ndarray]:
+        """Speed and force at the segments of another mesh of the same line."""
+        mids = 0.5 * (mesh.nodes_m[:-1] + mesh.nodes_m[1:])
+        return (
+            np.interp(mids, self.segment_mid_m, self.speed_mps),
+            np.interp(mids, self.segment_mid_m, self.force_n),
+        )
+
+
 @dataclass
 class PlanOutcome:
     """The response plus what a later re-plan can start from."""
@@ -257,14 +284,19 @@ def _adhesion_solve(
     boxes: dict[str, tuple[ModeBox, bool]],
     clock: _Clock,
     time_limit_s: float,
+    standing: StandingPlan | None = None,
 ) -> tuple[AdhesionSetup, Solution]:
-    """One adhesion solve with ψ tangents and creep slopes from a coarse conventional solve.
+    """One adhesion solve with ψ tangents and creep slopes from a coarse conventional solve
+    (or from the standing plan a re-plan replaces).
 
     When that is infeasible, the tangents are taken from the fastest adhesion run instead: at its
     own speeds the tangents are exact, so any running time it meets is then feasible, and the
     minimum reported to the user is one a plan can achieve. Raises `Infeasible` with no plan.
     """
-    speed, force = _guide(request, train, mesh, boundary, clock, time_limit_s)
+    if standing is None:
+        speed, force = _guide(request, train, mesh, boundary, clock, time_limit_s)
+    else:
+        speed, force = standing.on(mesh)
     cap = np.full(mesh.n, train.max_speed_mps) if boundary.soft_speed_limits else None
     setup = _adhesion_setup(mesh, train, boxes, request, speed, force, speed_cap_mps=cap)
     try:
@@ -471,6 +503,7 @@ def _solve(
     boxes: dict[str, tuple[ModeBox, bool]],
     clock: _Clock,
     time_limit_s: float,
+    standing: StandingPlan | None = None,
 ) -> tuple[Boundary, AdhesionSetup | None, Solution]:
     """Solve the request's model on a mesh: the boundary actually used, the setup, the plan."""
     o = request.options
@@ -478,7 +511,9 @@ def _solve(
         sol = clock.run(_build(mesh, train, boundary, None), time_limit_s)
         boundary, sol = _bind_timetable(mesh, train, boundary, None, sol, clock, time_limit_s)
         return boundary, None, sol
-    setup, sol = _adhesion_solve(request, train, mesh, boundary, boxes, clock, time_limit_s)
+    setup, sol = _adhesion_solve(
+        request, train, mesh, boundary, boxes, clock, time_limit_s, standing
+    )
     boundary, sol = _bind_timetable(mesh, train, boundary, setup, sol, clock, time_limit_s)
     if o.accuracy == Accuracy.refined:
         setup, sol = _refine(mesh, train, boundary, setup, sol, clock, time_limit_s)
@@ -544,6 +579,7 @@ def plan(
     plan_id: str | None = None,
     minimum_time: bool = False,
     allow_overspeed: bool = False,
+    standing: StandingPlan | None = None,
 ) -> PlanOutcome:
     """Plan the run (or the rest of it from `start`) energy-optimally within the running time.
 
@@ -551,6 +587,7 @@ def plan(
     `minimum_time` plans the fastest run instead (for a train that is already late).
     `allow_overspeed`: a train too fast to brake for a limit ahead gets the hardest braking the
     train allows instead of an error, with a warning (its speed-limit check fails).
+    `standing`: the plan a re-plan replaces, whose speeds place the adhesion model's tangents.
 
     Raises `ProgramInfeasible` (with the minimum running time where one exists),
     `NumericalSolverError` or `SolverTimeLimitError`; never returns an unchecked plan.
@@ -572,7 +609,9 @@ def plan(
         boxes = _mode_boxes(mesh, train, o.safety_factor, cache)
     warnings: list[str] = []
     try:
-        boundary, setup, sol = _solve(request, train, mesh, boundary, boxes, clock, time_limit_s)
+        boundary, setup, sol = _solve(
+            request, train, mesh, boundary, boxes, clock, time_limit_s, standing
+        )
     except Infeasible:
         reason = _diagnose(request, train, mesh, boundary, boxes, time_limit_s)
         if not (allow_overspeed and reason.kind is InfeasibleKind.start_speed):
