@@ -280,7 +280,7 @@ def plot_runs(
             ax.grid(alpha=0.3)
         fig.tight_layout()
         path = out / f"case2_{condition}_{key}.png"
-        fig.savefig(path, dpi=110)
+        fig.savefig(path, dpi=90)
         plt.close(fig)
         print(f"wrote {path}")
 

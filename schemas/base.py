@@ -23,6 +23,16 @@ class WireModel(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
 
 
+class RequestModel(WireModel):
+    """Base of the request models: strict types, so that what the schema says is what passes.
+
+    No `true` for a number, no `"2"` for an integer; enum fields take their values as strings
+    (they are declared `strict=False`).
+    """
+
+    model_config = ConfigDict(strict=True)
+
+
 def check_change_points(starts: Sequence[float], what: str) -> None:
     """Check a "start + changes" list: first start at 0 m, strictly increasing.
 

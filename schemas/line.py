@@ -5,42 +5,47 @@ from __future__ import annotations
 from enum import StrEnum
 from typing import Annotated
 
-from pydantic import BeforeValidator, Field, model_validator
+from pydantic import BeforeValidator, Field, WithJsonSchema, model_validator
 
 from schemas.base import (
     MAX_LIST_LENGTH,
     NonNegativeFinite,
     PositiveFinite,
-    WireModel,
+    RequestModel,
     check_change_points,
 )
 
+MIN_LINE_LENGTH_M = 100.0
+"""Shortest run between two stops the planner accepts (m)."""
+MIN_SPEED_LIMIT_KMH = 5.0
+"""Lowest speed limit the planner accepts (km/h)."""
 
-class SpeedLimit(WireModel):
+
+class SpeedLimit(RequestModel):
     """A speed limit that holds from `start_m` to the next entry's start (or the line end)."""
 
     start_m: NonNegativeFinite
-    limit_kmh: Annotated[float, Field(gt=0, le=600, allow_inf_nan=False)]
+    limit_kmh: Annotated[float, Field(ge=MIN_SPEED_LIMIT_KMH, le=600, allow_inf_nan=False)]
 
 
-class Gradient(WireModel):
+class Gradient(RequestModel):
     """A gradient in per mille, positive uphill, from `start_m` to the next entry's start."""
 
     start_m: NonNegativeFinite
     gradient_permille: Annotated[float, Field(ge=-100, le=100, allow_inf_nan=False)]
 
 
-class Curve(WireModel):
+class Curve(RequestModel):
     """A curve radius from `start_m` to the next start; `radius_m` null is straight track."""
 
     start_m: NonNegativeFinite
     radius_m: Annotated[float | None, Field(ge=100, allow_inf_nan=False)] = None
 
 
-class Line(WireModel):
+class Line(RequestModel):
     """The track between two stops: length, speed limits, gradients and curves."""
 
-    length_m: Annotated[float, Field(gt=0, le=2_000_000, allow_inf_nan=False)]
+    length_m: Annotated[float, Field(ge=MIN_LINE_LENGTH_M, le=2_000_000, allow_inf_nan=False)]
     speed_limits: Annotated[list[SpeedLimit], Field(min_length=1, max_length=MAX_LIST_LENGTH)]
     gradients: Annotated[list[Gradient], Field(max_length=MAX_LIST_LENGTH)] = [
         Gradient(start_m=0, gradient_permille=0)
@@ -66,10 +71,10 @@ class Line(WireModel):
         return self
 
 
-class Timetable(WireModel):
+class Timetable(RequestModel):
     """The running time between the stops and the speeds at both ends."""
 
-    running_time_s: Annotated[float, Field(gt=0, le=86_400, allow_inf_nan=False)]
+    running_time_s: Annotated[float, Field(ge=1, le=86_400, allow_inf_nan=False)]
     start_speed_kmh: Annotated[float, Field(ge=0, le=600, allow_inf_nan=False)] = 0.0
     end_speed_kmh: Annotated[float, Field(ge=0, le=600, allow_inf_nan=False)] = 0.0
 
@@ -90,16 +95,30 @@ CONDITION_ALIASES = {"wet": RailCondition.low_adhesion}
 
 def _resolve_alias(value: object) -> object:
     if isinstance(value, str):
-        return CONDITION_ALIASES.get(value.strip().lower(), value.strip().lower())
+        return CONDITION_ALIASES.get(value, value)
     return value
 
 
-class RailConditionSpan(WireModel):
+ConditionInput = Annotated[
+    RailCondition,
+    Field(strict=False),
+    BeforeValidator(_resolve_alias),
+    WithJsonSchema(
+        {
+            "type": "string",
+            "enum": [*RailCondition, *CONDITION_ALIASES],
+            "description": "A rail condition; `wet` is an alias of `low_adhesion`.",
+        }
+    ),
+]
+
+
+class RailConditionSpan(RequestModel):
     """A stretch `[start_m, end_m)` of the line with one rail condition (`wet` = `low_adhesion`)."""
 
     start_m: NonNegativeFinite
     end_m: PositiveFinite
-    condition: Annotated[RailCondition, BeforeValidator(_resolve_alias)]
+    condition: ConditionInput
 
     @model_validator(mode="after")
     def _check_order(self) -> RailConditionSpan:

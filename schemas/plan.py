@@ -2,14 +2,20 @@
 
 from __future__ import annotations
 
+import itertools
 from enum import StrEnum
 from typing import Annotated, Any
 
 from pydantic import Discriminator, Field, Tag, model_validator
 
-from schemas.base import MAX_LIST_LENGTH, MAX_SEGMENTS, PositiveFinite, WireModel
+from schemas.base import MAX_LIST_LENGTH, MAX_SEGMENTS, PositiveFinite, RequestModel, WireModel
 from schemas.line import Line, RailCondition, RailConditionSpan, Timetable, check_rail_conditions
 from schemas.train import TRAIN_PRESETS, TrainPreset, TrainSpec
+
+MIN_CHANGE_SPACING_M = 0.01
+"""Closest two distinct change points may lie (m): each starts a mesh segment."""
+MIN_MEAN_SPEED_KMH = 5.0
+"""Slowest mean speed a timetable may ask for (km/h)."""
 
 
 class ModelKind(StrEnum):
@@ -33,15 +39,15 @@ class WheelsetForm(StrEnum):
     paper = "paper"
 
 
-class PlanOptions(WireModel):
+class PlanOptions(RequestModel):
     """How to discretise and which model to solve."""
 
-    model: ModelKind = ModelKind.adhesion
+    model: Annotated[ModelKind, Field(strict=False)] = ModelKind.adhesion
     segment_length_m: Annotated[float, Field(ge=1, le=100_000, allow_inf_nan=False)] = 100.0
     segments: Annotated[int | None, Field(ge=2, le=MAX_SEGMENTS)] = None
-    accuracy: Accuracy = Accuracy.fast
-    wheelset: WheelsetForm = WheelsetForm.linearised
-    safety_factor: Annotated[float, Field(gt=0, le=1, allow_inf_nan=False)] = 0.9
+    accuracy: Annotated[Accuracy, Field(strict=False)] = Accuracy.fast
+    wheelset: Annotated[WheelsetForm, Field(strict=False)] = WheelsetForm.linearised
+    safety_factor: Annotated[float, Field(ge=0.1, le=1, allow_inf_nan=False)] = 0.9
     penalty_lambda: Annotated[float, Field(ge=0, le=1e6, allow_inf_nan=False)] = 120.0
 
 
@@ -57,7 +63,35 @@ TrainField = Annotated[
 ]
 
 
-class PlanRequest(WireModel):
+def _check_spacing(points: list[tuple[float, str]]) -> None:
+    """Raise ValueError when two distinct change points are closer than `MIN_CHANGE_SPACING_M`."""
+    for (a, field_a), (b, field_b) in itertools.pairwise(points):
+        if 0 < b - a < MIN_CHANGE_SPACING_M:
+            raise ValueError(
+                f"{field_b} = {b:g} m is {b - a:.3g} m from {field_a} ({a:g} m): change points "
+                f"must coincide or lie at least {MIN_CHANGE_SPACING_M:g} m apart"
+            )
+
+
+def check_segment_count(request: PlanRequest, cap: int) -> None:
+    """Raise ValueError naming the option to change when the request meshes above `cap`."""
+    n = request.segment_count()
+    if n <= cap:
+        return
+    o = request.options
+    change_points = n > (o.segments or request.line.length_m / o.segment_length_m) + 1
+    if o.segments:
+        asked = f"options.segments = {o.segments}"
+    else:
+        asked = f"options.segment_length_m = {o.segment_length_m:g} m"
+    why = " (every change point starts a segment)" if change_points else ""
+    raise ValueError(
+        f"{asked} gives {n} segments on {request.line.length_m:g} m{why}, above the cap of "
+        f"{cap}: use fewer segments, a longer segment_length_m or fewer change points"
+    )
+
+
+class PlanRequest(RequestModel):
     """Everything needed to plan one run between two stops."""
 
     train: TrainField = TrainPreset(preset="CRH380AL")
@@ -70,12 +104,14 @@ class PlanRequest(WireModel):
     def _check_against_line(self) -> PlanRequest:
         check_rail_conditions(self.rail_conditions, self.line.length_m, "rail_conditions")
         spec = self.train_spec
-        n = self.options.segments or self.line.length_m / self.options.segment_length_m
-        if n > MAX_SEGMENTS:
+        self.check_mesh()
+        length_m, running_time_s = self.line.length_m, self.timetable.running_time_s
+        mean_kmh = 3.6 * length_m / running_time_s
+        if mean_kmh < MIN_MEAN_SPEED_KMH:
             raise ValueError(
-                f"options.segment_length_m = {self.options.segment_length_m:g} m gives about "
-                f"{n:.0f} segments on {self.line.length_m:g} m, above the cap of {MAX_SEGMENTS}: "
-                "use a longer segment_length_m or set options.segments"
+                f"timetable.running_time_s = {running_time_s:g} s is a mean speed of "
+                f"{mean_kmh:.2g} km/h over {length_m:g} m, below {MIN_MEAN_SPEED_KMH:g} km/h: "
+                f"give at most {3.6 * length_m / MIN_MEAN_SPEED_KMH:.0f} s"
             )
         first_limit = min(self.line.speed_limits[0].limit_kmh, spec.max_speed_kmh)
         if self.timetable.start_speed_kmh > first_limit:
@@ -90,6 +126,43 @@ class PlanRequest(WireModel):
                 f"speed limit at the line end ({last_limit:g} km/h): lower it to the limit"
             )
         return self
+
+    def check_mesh(self) -> None:
+        """Check the change points' spacing and the segment cap (ValueError naming the field).
+
+        Call it on a copy with new rail conditions: `model_copy` does not validate.
+        """
+        _check_spacing(self.change_points())
+        check_segment_count(self, MAX_SEGMENTS)
+
+    def change_points(self) -> list[tuple[float, str]]:
+        """Every position where the mesh must cut, with the field that puts it there, sorted."""
+        line = self.line
+        out = [(0.0, "the line start"), (line.length_m, "line.length_m")]
+        starts: dict[str, list[float]] = {
+            "speed_limits": [s.start_m for s in line.speed_limits],
+            "gradients": [g.start_m for g in line.gradients],
+            "curves": [c.start_m for c in line.curves],
+        }
+        for what, positions in starts.items():
+            out += [(x, f"line.{what}[{k}].start_m") for k, x in enumerate(positions)]
+        for k, span in enumerate(self.rail_conditions):
+            out += [
+                (span.start_m, f"rail_conditions[{k}].start_m"),
+                (span.end_m, f"rail_conditions[{k}].end_m"),
+            ]
+        return sorted(out)
+
+    def segment_count(self) -> int:
+        """Mesh segments of the whole line as the planner splits it (grading adds up to 6).
+
+        Every change of limit, gradient, curve or rail condition starts a segment, so many list
+        entries give many segments whatever `segment_length_m` says.
+        """
+        edges = sorted({position for position, _ in self.change_points()})
+        o = self.options
+        target = self.line.length_m / o.segments if o.segments else o.segment_length_m
+        return sum(max(1, round((b - a) / target)) for a, b in itertools.pairwise(edges))
 
     @property
     def train_spec(self) -> TrainSpec:

@@ -6,17 +6,19 @@ from typing import Annotated
 
 from pydantic import Field, model_validator
 
-from schemas.base import MAX_LIST_LENGTH, NonNegativeFinite, WireModel
+from schemas.base import MAX_LIST_LENGTH, NonNegativeFinite, RequestModel
 from schemas.line import RailConditionSpan, check_rail_conditions
 from schemas.plan import PlanRequest, check_plan_source
 
 PlanId = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[0-9A-Za-z_-]+$")]
 
+MIN_TRACK_AHEAD_M = 1.0
+"""Track a re-plan needs ahead of the train (m)."""
 MAX_LATENESS_RUNNING_TIMES = 1.0
 """How many whole running times a state may be late before its clock counts as wrong."""
 
 
-class RunState(WireModel):
+class RunState(RequestModel):
     """The train as the DAS measures it: line position, speed and time since departure."""
 
     position_m: NonNegativeFinite = Field(description="Position in line coordinates (m).")
@@ -32,7 +34,7 @@ class RunState(WireModel):
     )
 
 
-class ReplanRequest(WireModel):
+class ReplanRequest(RequestModel):
     """Re-plan the rest of the run from `state` under a new full set of `rail_conditions`.
 
     The plan is named by `plan_id` (a stored plan) or sent inline as `plan_request`: exactly one.
@@ -58,10 +60,11 @@ class ReplanRequest(WireModel):
         Raises ValueError whose message starts with the offending field and says the fix.
         """
         length_m = request.line.length_m
-        if self.state.position_m >= length_m:
+        if self.state.position_m > length_m - MIN_TRACK_AHEAD_M:
             raise ValueError(
-                f"state.position_m = {self.state.position_m:g} m is at or beyond the line end "
-                f"(line.length_m = {length_m:g} m): a re-plan needs track ahead of the train"
+                f"state.position_m = {self.state.position_m:g} m is less than "
+                f"{MIN_TRACK_AHEAD_M:g} m before the line end (line.length_m = {length_m:g} m): "
+                "a re-plan needs track ahead of the train"
             )
         running_time_s = request.timetable.running_time_s
         late_limit_s = running_time_s * (1 + MAX_LATENESS_RUNNING_TIMES)
@@ -75,4 +78,6 @@ class ReplanRequest(WireModel):
     def resolve(self, request: PlanRequest) -> PlanRequest:
         """The plan's request with the new rail conditions, after `check_against`."""
         self.check_against(request)
-        return request.model_copy(update={"rail_conditions": list(self.rail_conditions)})
+        resolved = request.model_copy(update={"rail_conditions": list(self.rail_conditions)})
+        resolved.check_mesh()
+        return resolved

@@ -6,7 +6,7 @@ from typing import Annotated
 
 from pydantic import Field, model_validator
 
-from schemas.base import MAX_LIST_LENGTH, NonNegativeFinite, WireModel
+from schemas.base import MAX_LIST_LENGTH, NonNegativeFinite, RequestModel, WireModel
 from schemas.line import RailConditionSpan, check_rail_conditions
 from schemas.plan import PlanRequest, check_plan_source
 
@@ -14,7 +14,7 @@ PlanId = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[0-9A-Za-z
 CreepSpeed = Annotated[float | None, Field(gt=0, le=20, allow_inf_nan=False)]
 
 
-class AntiSlipOptions(WireModel):
+class AntiSlipOptions(RequestModel):
     """Anti-slip / anti-slide controller: cut the powered-axle force while the creep is too high.
 
     The controller sees the creep `detection_delay_s` late; it cuts the force to `torque_fraction`
@@ -41,7 +41,7 @@ class AntiSlipOptions(WireModel):
         return self
 
 
-class SimulateRequest(WireModel):
+class SimulateRequest(RequestModel):
     """Track a plan in time on the actual rail conditions (which may differ from the plan's).
 
     The plan is named by `plan_id` (a stored plan) or planned from `plan_request`: exactly one.

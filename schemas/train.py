@@ -6,17 +6,17 @@ from typing import Annotated, Literal
 
 from pydantic import Field, model_validator
 
-from schemas.base import MAX_LIST_LENGTH, NonNegativeFinite, PositiveFinite, WireModel
+from schemas.base import MAX_LIST_LENGTH, NonNegativeFinite, PositiveFinite, RequestModel
 
 
-class CurvePoint(WireModel):
+class CurvePoint(RequestModel):
     """One point of a piecewise-linear force–speed envelope."""
 
     speed_mps: NonNegativeFinite
     force_n: NonNegativeFinite
 
 
-class PowerHyperbola(WireModel):
+class PowerHyperbola(RequestModel):
     """An envelope branch `F <= power_w / v + offset_n` (v in m/s)."""
 
     power_w: PositiveFinite
@@ -46,7 +46,7 @@ def _check_concave_curve(points: list[CurvePoint], what: str) -> None:
             )
 
 
-class TrainSpec(WireModel):
+class TrainSpec(RequestModel):
     """A full train description in SI units (forces at the rail, all motors together)."""
 
     name: Annotated[str, Field(max_length=200)] = "custom"
@@ -98,7 +98,7 @@ class TrainSpec(WireModel):
         return self.rotating_mass_factor * self.mass_kg * self.wheel_radius_m**2
 
 
-class TrainPreset(WireModel):
+class TrainPreset(RequestModel):
     """A reference to a bundled train, e.g. `{"preset": "CRH380AL"}`."""
 
     preset: Literal["CRH380AL"]

@@ -1,4 +1,4 @@
-"""The HTTP service: plan, re-plan, health, readiness, metrics and solve timing.
+"""The HTTP service: plan, re-plan, simulate, health, readiness, metrics and solve timing.
 
 Routes stay thin: parse, hand the solve to a solver process, map the outcome to an answer.
 """
@@ -9,26 +9,34 @@ import hmac
 import math
 import time
 import uuid
-from collections.abc import AsyncIterator, Iterator
+from collections.abc import AsyncIterator, Callable, Iterator
 from contextlib import asynccontextmanager, contextmanager
 from dataclasses import dataclass
-from typing import Annotated, Literal, cast
+from typing import Annotated, Literal, TypeVar, cast
 
 import anyio
 from fastapi import APIRouter, Body, Depends, FastAPI, Request, Security
 from fastapi.middleware.cors import CORSMiddleware
 from fastapi.responses import Response
 from fastapi.routing import APIRoute
-from fastapi.security import APIKeyHeader
+from fastapi.security import APIKeyHeader, HTTPAuthorizationCredentials, HTTPBearer
 from prometheus_client import CONTENT_TYPE_LATEST
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, Field, ValidationError
 
-from schemas.plan import PlanRequest, PlanResponse, Timings
+from schemas.plan import PlanRequest, PlanResponse, Timings, check_segment_count
 from schemas.replan import ReplanRequest
-from service.examples import plan_request_example, replan_request_example
+from schemas.simulate import SimulateRequest, SimulateResponse
+from service import simulation, worker
+from service.examples import (
+    plan_request_example,
+    replan_request_example,
+    simulate_request_examples,
+)
 from service.limits import BodyLimitMiddleware
+from service.logs import REQUEST_ID_HEADER, AccessLogMiddleware, annotate, configure_logging
 from service.metrics import RECEIVED_AT, MetricsMiddleware, ServiceMetrics, TimingReport
 from service.problems import (
+    BAD_REQUEST,
     BODY_TOO_LARGE,
     DEADLINE,
     INFEASIBLE,
@@ -55,6 +63,8 @@ from service.worker import Failed, FailureKind, PlanJob, Solved
 from solver.planner import SERVICE_VERSION
 
 NOT_READY_RETRY_S = 5
+J = TypeVar("J")
+R = TypeVar("R")
 
 
 @dataclass
@@ -76,9 +86,12 @@ def _startup_settings(app: FastAPI) -> Settings:
 async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     """Open the plan store, start the solver processes (bound caches warm), close them after."""
     settings = _startup_settings(app)
+    configure_logging(settings.access_log)
     metrics: ServiceMetrics = app.state.metrics
     store = SqlitePlanStore(settings.plan_store_path, settings.plan_store_max_plans)
-    pool = SolverPool(settings.max_concurrent_solves)
+    pool = SolverPool(
+        settings.max_concurrent_solves, settings.solver_mode, settings.max_queued_solves
+    )
     try:
         await pool.start()
         metrics.track_in_flight(lambda: pool.slots.in_flight)
@@ -98,18 +111,54 @@ RuntimeDep = Annotated[Runtime, Depends(get_runtime)]
 api_key_header = APIKeyHeader(
     name="X-API-Key",
     auto_error=False,
-    description="Required on plan and re-plan when the service runs with EETC_API_KEY set.",
+    description="The API key (or send it as a bearer token). Required on plan, re-plan and "
+    "simulate when the service runs with EETC_API_KEY set, and on metrics and timing with "
+    "EETC_METRICS_REQUIRE_KEY too.",
+)
+
+
+bearer = HTTPBearer(
+    auto_error=False,
+    description="The API key as `Authorization: Bearer <key>` (or in `X-API-Key`).",
 )
 
 
 def require_api_key(
-    settings: SettingsDep, key: Annotated[str | None, Security(api_key_header)]
+    settings: SettingsDep,
+    key: Annotated[str | None, Security(api_key_header)],
+    token: Annotated[HTTPAuthorizationCredentials | None, Security(bearer)],
 ) -> None:
     """401 unless the request carries the configured API key (none configured: open)."""
     if settings.api_key is None:
         return
-    if key is None or not hmac.compare_digest(key.encode(), settings.api_key.encode()):
-        raise ProblemError(UNAUTHORIZED, "send the service's API key in the X-API-Key header")
+    expected = settings.api_key.encode()
+    given = [c.encode() for c in (key, token.credentials if token else None) if c is not None]
+    # Every candidate is compared in constant time, so the answer time tells nothing.
+    if not any([hmac.compare_digest(c, expected) for c in given]):
+        raise ProblemError(
+            UNAUTHORIZED,
+            "send the service's API key as `Authorization: Bearer <key>` or in the X-API-Key "
+            "header",
+            headers={"WWW-Authenticate": "Bearer"},
+        )
+
+
+def require_metrics_key(
+    settings: SettingsDep,
+    key: Annotated[str | None, Security(api_key_header)],
+    token: Annotated[HTTPAuthorizationCredentials | None, Security(bearer)],
+) -> None:
+    """`require_api_key` when EETC_METRICS_REQUIRE_KEY is set."""
+    if settings.metrics_require_key:
+        require_api_key(settings, key, token)
+
+
+def _check_segments(request: PlanRequest, settings: Settings, where: str = "") -> None:
+    """422 when the request meshes above the service's segment cap."""
+    try:
+        check_segment_count(request, settings.max_segments)
+    except ValueError as exc:
+        raise validation_problem([error_field((), where + str(exc))]) from None
 
 
 def require_json(request: Request) -> None:
@@ -126,14 +175,16 @@ def require_json(request: Request) -> None:
 
 
 @contextmanager
-def _deadline(request: Request, settings: Settings) -> Iterator[float]:
+def _deadline(
+    request: Request, settings: Settings, what: str = "plan", fix: str = "ask for fewer segments"
+) -> Iterator[float]:
     """Run the block within the request deadline, counted from arrival; yields the time left (s)."""
     received = request.scope.get(RECEIVED_AT, time.perf_counter())
     left_s = received + settings.request_deadline_s - time.perf_counter()
     problem = ProblemError(
         DEADLINE,
-        f"no plan within the request deadline of {settings.request_deadline_s:g} s: retry, "
-        "or ask for fewer segments",
+        f"no {what} within the request deadline of {settings.request_deadline_s:g} s: retry, "
+        f"or {fix}",
     )
     if left_s <= 0:
         raise problem
@@ -169,15 +220,16 @@ def server_timing(t: Timings) -> str:
     return f"build;dur={t.build:.1f}, solve;dur={t.solve:.1f}, total;dur={t.total:.1f}"
 
 
-async def _solve(runtime: Runtime, job: PlanJob) -> Response:
-    """Solve in a solver process, store the plan, answer it with its Server-Timing."""
+async def _pooled(runtime: Runtime, fn: Callable[[J], R], job: J) -> R:
+    """`fn(job)` in a solver process; a full pool or one not running answers 503."""
     try:
-        result = await runtime.pool.run(job)
+        return await runtime.pool.submit(fn, job)
     except Overloaded:
         retry = _retry_after_s(runtime)
         raise ProblemError(
             OVERLOADED,
-            f"all {runtime.pool.slots.capacity} solve slots are busy: retry after {retry} s",
+            f"all {runtime.pool.slots.capacity} solve slots (running and queued) are busy: "
+            f"retry after {retry} s",
             headers={"Retry-After": str(retry)},
         ) from None
     except SolverUnavailable:
@@ -186,12 +238,30 @@ async def _solve(runtime: Runtime, job: PlanJob) -> Response:
             "the solver processes are starting: retry shortly",
             headers={"Retry-After": str(NOT_READY_RETRY_S)},
         ) from None
+
+
+async def _planned(runtime: Runtime, job: PlanJob) -> Solved:
+    """Solve in a solver process and store the plan; no plan answers its problem."""
+    result = await _pooled(runtime, worker.run, job)
     if isinstance(result, Failed):
         runtime.metrics.solver_outcomes.labels(status=result.kind.value).inc()
         raise _failure_problem(result)
     runtime.metrics.observe_solve(result.model, result.status, result.timings_ms.total)
+    annotate(
+        model=result.model,
+        segments=result.segments,
+        build_ms=round(result.timings_ms.build, 2),
+        solve_ms=round(result.timings_ms.solve, 2),
+        bound_cache_hit=result.bound_cache_hit,
+    )
     runtime.metrics.worker_cache[result.pid] = result.cache_counts
     await anyio.to_thread.run_sync(runtime.store.put, _record(result))
+    return result
+
+
+async def _solve(runtime: Runtime, job: PlanJob) -> Response:
+    """Solve in a solver process, store the plan, answer it with its Server-Timing."""
+    result = await _planned(runtime, job)
     return Response(
         content=result.response_json,
         media_type="application/json",
@@ -209,8 +279,8 @@ def _record(result: Solved) -> PlanRecord:
     )
 
 
-async def _stored_request(runtime: Runtime, plan_id: str) -> PlanRequest:
-    """The request a stored plan was made from (404 when the store does not hold it)."""
+async def _stored(runtime: Runtime, plan_id: str) -> PlanRecord:
+    """A stored plan (404 when the store does not hold it)."""
     record = await anyio.to_thread.run_sync(runtime.store.get, plan_id)
     if record is None:
         raise ProblemError(
@@ -218,7 +288,30 @@ async def _stored_request(runtime: Runtime, plan_id: str) -> PlanRequest:
             f"no plan {plan_id!r} is stored (unknown or evicted): send the plan inline as "
             "plan_request instead of plan_id",
         )
-    return PlanRequest.model_validate_json(record.request_json)
+    return record
+
+
+async def _stored_request(runtime: Runtime, plan_id: str) -> PlanRequest:
+    """The request a stored plan was made from (404 when the store does not hold it)."""
+    return _request_of(await _stored(runtime, plan_id))
+
+
+def _request_of(record: PlanRecord) -> PlanRequest:
+    """A stored plan's request; 422 when it no longer passes this version's validation."""
+    try:
+        return PlanRequest.model_validate_json(record.request_json)
+    except ValidationError as exc:
+        first = exc.errors(include_url=False)[0]
+        where = ".".join(str(p) for p in first["loc"])
+        raise validation_problem(
+            [
+                error_field(
+                    ("plan_id",),
+                    f"the stored plan {record.plan_id!r} is not valid any more ({where}: "
+                    f"{first['msg']}): send it as plan_request, corrected",
+                )
+            ]
+        ) from None
 
 
 def _new_plan_id() -> str:
@@ -226,6 +319,7 @@ def _new_plan_id() -> str:
 
 
 SOLVE_PROBLEMS = (
+    BAD_REQUEST,
     UNAUTHORIZED,
     BODY_TOO_LARGE,
     UNSUPPORTED_MEDIA_TYPE,
@@ -259,6 +353,7 @@ async def plan_run(
     runtime: RuntimeDep,
 ) -> Response:
     """A checked plan; `422 …/infeasible` carries the minimum running time where one exists."""
+    _check_segments(body, settings)
     with _deadline(request, settings) as left_s:
         job = PlanJob(
             request=body,
@@ -299,6 +394,7 @@ async def replan_run(
             resolved = body.resolve(base)
         except ValueError as exc:
             raise validation_problem([error_field((), str(exc))]) from None
+        _check_segments(resolved, settings, "" if body.plan_id else "plan_request.")
         job = PlanJob(
             request=resolved,
             plan_id=_new_plan_id(),
@@ -307,6 +403,66 @@ async def replan_run(
             replanned_from=body.plan_id,
         )
         return await _solve(runtime, job)
+
+
+def _check_simulation(body: SimulateRequest, base: PlanRequest) -> None:
+    try:
+        simulation.check_request(body, base)
+    except ValueError as exc:
+        raise validation_problem([error_field((), str(exc))]) from None
+
+
+async def _plan_to_simulate(
+    runtime: Runtime, settings: Settings, body: SimulateRequest, left_s: float
+) -> tuple[PlanRequest, str]:
+    """The plan `body` names and its request: stored (404 when unknown), or planned and stored."""
+    if body.plan_id is not None:
+        record = await _stored(runtime, body.plan_id)
+        base = _request_of(record)
+        _check_simulation(body, base)
+        return base, record.response_json
+    assert body.plan_request is not None  # the model holds exactly one of the two
+    _check_simulation(body, body.plan_request)
+    _check_segments(body.plan_request, settings, "plan_request.")
+    job = PlanJob(
+        request=body.plan_request,
+        plan_id=_new_plan_id(),
+        time_limit_s=min(settings.solver_time_limit_s, left_s),
+    )
+    return body.plan_request, (await _planned(runtime, job)).response_json
+
+
+@router.post(
+    "/simulate",
+    name="simulate",
+    summary="Track a plan in closed loop on the actual rail: energy, arrival, slip",
+    response_model=SimulateResponse,
+    responses=problem_responses(NOT_FOUND, *SOLVE_PROBLEMS),
+    dependencies=[Depends(require_api_key), Depends(require_json)],
+)
+async def simulate_run(
+    body: Annotated[SimulateRequest, Body(openapi_examples=simulate_request_examples())],
+    request: Request,
+    settings: SettingsDep,
+    runtime: RuntimeDep,
+) -> Response:
+    """A stored plan (`plan_id`), or one planned and stored first (`plan_request`), simulated.
+
+    The simulation runs in a solve slot; `rail_conditions` null means the plan's own conditions.
+    """
+    with _deadline(request, settings, "simulation", "give a larger step_s") as left_s:
+        ends_at = time.perf_counter() + left_s
+        base, plan_json = await _plan_to_simulate(runtime, settings, body, left_s)
+        time_limit_s = min(settings.solver_time_limit_s, ends_at - time.perf_counter())
+        job = simulation.SimulateJob.of(body, base, plan_json, time_limit_s)
+        result = await _pooled(runtime, simulation.run, job)
+        if isinstance(result, Failed):
+            raise _failure_problem(result)
+        return Response(
+            content=result.response_json,
+            media_type="application/json",
+            headers={"Server-Timing": f"simulate;dur={result.wall_time_ms:.1f}"},
+        )
 
 
 class Health(BaseModel):
@@ -341,7 +497,7 @@ async def ready(runtime: RuntimeDep) -> Readiness:
             "no solver process is ready: they are starting, or EETC_MAX_CONCURRENT_SOLVES is 0",
             headers={"Retry-After": str(NOT_READY_RETRY_S)},
         )
-    return Readiness(warm_modes=list(pool.warm_modes), solver_processes=pool.slots.capacity)
+    return Readiness(warm_modes=list(pool.warm_modes), solver_processes=pool.processes)
 
 
 @router.get(
@@ -349,13 +505,23 @@ async def ready(runtime: RuntimeDep) -> Readiness:
     name="metrics",
     summary="Prometheus metrics",
     response_class=Response,
-    responses={200: {"content": {CONTENT_TYPE_LATEST.split(";")[0]: {}}}},
+    responses={
+        200: {"content": {CONTENT_TYPE_LATEST.split(";")[0]: {}}},
+        **problem_responses(UNAUTHORIZED),
+    },
+    dependencies=[Depends(require_metrics_key)],
 )
 async def metrics(runtime: RuntimeDep) -> Response:
     return Response(content=runtime.metrics.render(), media_type=CONTENT_TYPE_LATEST)
 
 
-@router.get("/timing", name="timing", summary="Recent solve-time percentiles (ms)")
+@router.get(
+    "/timing",
+    name="timing",
+    summary="Recent solve-time percentiles (ms)",
+    responses=problem_responses(UNAUTHORIZED),
+    dependencies=[Depends(require_metrics_key)],
+)
 async def timing(runtime: RuntimeDep) -> TimingReport:
     return runtime.metrics.solve_times.report()
 
@@ -386,14 +552,15 @@ def create_app() -> FastAPI:
             CORSMiddleware,
             allow_origins=origins,
             allow_methods=["GET", "POST"],
-            allow_headers=["Content-Type", "X-API-Key"],
-            expose_headers=["Server-Timing", "Retry-After"],
+            allow_headers=["Content-Type", "Authorization", "X-API-Key", REQUEST_ID_HEADER],
+            expose_headers=["Server-Timing", "Retry-After", REQUEST_ID_HEADER],
         )
     app.add_middleware(
         MetricsMiddleware,
         metrics=app.state.metrics,
         paths=[route.path for route in router.routes if isinstance(route, APIRoute)],
     )
+    app.add_middleware(AccessLogMiddleware)
     app.openapi = lambda: openapi_with_problems(app)  # type: ignore[method-assign]
     return app
 

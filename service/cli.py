@@ -1,7 +1,9 @@
-"""Command line: plan a run, its minimum running time, TTOBench import, the HTTP service.
+"""Command line: plan a run, simulate it in closed loop, its minimum running time, TTOBench
+import, the HTTP service.
 
-Exit codes: 0 ok; 1 any other error (also a plan that fails its checks); 2 invalid input;
-3 infeasible (no plan exists); 4 solver failure or time limit.
+Exit codes: 0 ok; 1 any other error (also a plan that fails its checks, or a simulated run that
+does not reach the line end); 2 invalid input; 3 infeasible (no plan exists); 4 solver failure or
+time limit.
 """
 
 from __future__ import annotations
@@ -17,7 +19,9 @@ from typing import Any
 
 from pydantic import ValidationError
 
+from schemas.line import RailConditionSpan
 from schemas.plan import ModelKind, PlanRequest, PlanResponse
+from schemas.simulate import SimulateRequest, SimulateResponse
 from solver.errors import DataError, NumericalSolverError, ProgramInfeasible, SolverTimeLimitError
 
 EXIT_OK = 0
@@ -170,6 +174,105 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def format_simulation_summary(response: SimulateResponse) -> str:
+    """A short human summary of a closed-loop run (kWh, s, m/s, ms)."""
+    r = response
+    arrival = f"{r.arrival_time_s:.1f} s, delay {r.delay_s:+.1f} s, end speed "
+    arrival += f"{3.6 * r.end_speed_mps:.1f} km/h"
+    if not r.reached_end:
+        arrival += " (the line end was not reached)"
+    anti_slip = f"on, torque cut {r.torque_cut_time_s:.1f} s" if r.anti_slip else "off"
+    rows: list[tuple[str, str]] = [
+        (
+            "energy",
+            f"{r.energy_kwh:.1f} kWh net = {r.traction_energy_kwh:.1f} traction "
+            f"- {r.regenerated_energy_kwh:.1f} regenerated + {r.auxiliary_energy_kwh:.1f} "
+            f"auxiliary (creep {r.creep_energy_kwh:.2f} kWh, pneumatic brake "
+            f"{r.mechanical_brake_energy_kwh:.1f} kWh)",
+        ),
+        ("arrival", arrival),
+        ("slip", f"{r.slip_time_s:.2f} s in {r.slip_events} events"),
+        ("max creep speed", f"{r.max_creep_speed_mps:.3f} m/s"),
+        ("anti-slip", anti_slip),
+        ("wall time", f"{r.wall_time_ms:.0f} ms for {r.steps} steps of {1e3 * r.step_s:g} ms"),
+        ("plan", str(r.plan_id)),
+        *(("warning", w) for w in r.warnings),
+    ]
+    return "\n".join(f"{k:<20}{v}" for k, v in rows)
+
+
+def _read_plan(path: Path) -> PlanResponse:
+    text = _read_text(path)
+    try:
+        return PlanResponse.model_validate_json(text)
+    except ValidationError as exc:
+        raise InputError(f"invalid plan in {path}: {validation_summary(exc)}") from exc
+
+
+def _read_rail_conditions(path: Path) -> Any:
+    """A list of rail-condition spans, bare or as the `rail_conditions` member of an object."""
+    data = _read_json(path)
+    if isinstance(data, dict) and "rail_conditions" in data:
+        return data["rail_conditions"]
+    return data
+
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    from solver.adhesion import creep_curve
+    from solver.simulate import simulate
+
+    request = _read_request(Path(args.request))
+    rail: list[RailConditionSpan] | None = None
+    if args.rail_conditions:
+        path = Path(args.rail_conditions)
+        try:
+            body = SimulateRequest.model_validate(
+                {
+                    "plan_request": request,
+                    "rail_conditions": _read_rail_conditions(path),
+                    "sample_s": args.sample_s,
+                }
+            )
+        except ValidationError as exc:
+            raise InputError(
+                f"invalid rail conditions in {path}: {validation_summary(exc)}"
+            ) from exc
+        rail = body.rail_conditions
+    else:
+        body = SimulateRequest(plan_request=request, sample_s=args.sample_s)
+    if args.plan:
+        planned = _read_plan(Path(args.plan))
+        end_m = planned.profile.nodes.position_m[-1]
+        if abs(end_m - request.line.length_m) > 1e-6 * request.line.length_m:
+            raise InputError(
+                f"the plan in {args.plan} ends at {end_m:g} m but the line of {args.request} at "
+                f"{request.line.length_m:g} m: give the request the plan was made from"
+            )
+    else:
+        from solver.planner import plan
+
+        planned = plan(request).response
+    try:
+        response = simulate(
+            request, planned, rail, anti_slip=not args.no_anti_slip, sample_s=body.sample_s
+        )
+    except ValueError as exc:  # the train cannot be simulated (no wheelset inertia)
+        raise InputError(f"cannot simulate {args.request}: {exc}") from exc
+    print(format_simulation_summary(response))
+    if args.output:
+        _write_text(Path(args.output), response.model_dump_json(indent=2) + "\n")
+    if args.plot:
+        from service.plot import plot_simulation
+
+        spans = request.rail_conditions if rail is None else rail
+        peak = max(creep_curve(c).peak_creep_mps for c in {"dry", *(s.condition for s in spans)})
+        plot_simulation(response, Path(args.plot), spans, peak)
+    if not response.reached_end:
+        _error(f"the simulated train did not reach the line end: {response.warnings[0]}")
+        return EXIT_ERROR
+    return EXIT_OK
+
+
 def _cmd_min_time(args: argparse.Namespace) -> int:
     from solver.planner import minimum_running_time
 
@@ -227,8 +330,9 @@ def build_parser() -> argparse.ArgumentParser:
         prog="eetc",
         description="Energy-optimal, adhesion-aware train trajectories for a Driver Advisory "
         "System.",
-        epilog="exit codes: 0 ok, 1 other error (or a plan failing its checks), 2 invalid input, "
-        "3 infeasible, 4 solver failure or time limit",
+        epilog="exit codes: 0 ok, 1 other error (or a plan failing its checks, or a simulated "
+        "run not reaching the line end), 2 invalid input, 3 infeasible, 4 solver failure or time "
+        "limit",
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
@@ -242,6 +346,30 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", metavar="RESPONSE.json", help="write the PlanResponse JSON")
     p.add_argument("--plot", metavar="PLOT.png", help="write a figure (needs the plot extra)")
     p.set_defaults(handler=_cmd_plan)
+
+    p = sub.add_parser(
+        "simulate",
+        help="plan a run (or read a saved plan), track it in closed loop, print a summary",
+    )
+    p.add_argument("request", metavar="REQUEST.json", help="PlanRequest JSON")
+    p.add_argument(
+        "--plan", metavar="PLAN.json", help="a saved PlanResponse of REQUEST.json (default: plan)"
+    )
+    p.add_argument(
+        "--rail-conditions",
+        metavar="RC.json",
+        help="the actual rail conditions: a list of {start_m, end_m, condition}, or an object "
+        "with rail_conditions (default: the request's)",
+    )
+    p.add_argument(
+        "--no-anti-slip", action="store_true", help="run without the anti-slip controller"
+    )
+    p.add_argument(
+        "--sample-s", type=float, default=1.0, metavar="S", help="series sample period (s, 1)"
+    )
+    p.add_argument("-o", "--output", metavar="OUT.json", help="write the SimulateResponse JSON")
+    p.add_argument("--plot", metavar="OUT.png", help="write a figure (needs the plot extra)")
+    p.set_defaults(handler=_cmd_simulate)
 
     p = sub.add_parser("min-time", help="print the minimum running time (s)")
     p.add_argument("request", metavar="REQUEST.json", help="PlanRequest JSON")

@@ -59,3 +59,30 @@ def replan_request_example() -> dict[str, Any]:
         },
         "rail_conditions": spans,
     }
+
+
+def simulate_request_examples() -> dict[str, dict[str, Any]]:
+    """A stored plan on rail wetter than planned for, and the example line planned inline."""
+    request = plan_request_example()
+    length_m = request["line"]["length_m"]
+    return {
+        "stored_plan_wetter_rail": {
+            "summary": "A stored plan on very low adhesion over the middle of the line",
+            "value": {
+                "plan_id": "5f0c2d8e9b4a4e1f8a7b6c5d4e3f2a1b",
+                "rail_conditions": [
+                    {
+                        "start_m": round(0.3 * length_m),
+                        "end_m": round(0.7 * length_m),
+                        "condition": "very_low_adhesion",
+                    }
+                ],
+                "anti_slip": True,
+                "sample_s": 1.0,
+            },
+        },
+        "inline_plan": {
+            "summary": "Plan the example line, then track it on the plan's own conditions",
+            "value": {"plan_request": request, "step_s": 0.01, "sample_s": 1.0},
+        },
+    }

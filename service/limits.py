@@ -11,7 +11,7 @@ from service.problems import BODY_TOO_LARGE, PROBLEM_MEDIA_TYPE, problem_json
 
 
 class SolveSlots:
-    """At most `capacity` solves in flight; never waits (a full house is answered 503).
+    """At most `capacity` solves running or queued; never waits (a full house is answered 503).
 
     Thread-safe: a slot is released when its solve really ends, which may be in the thread that
     completes a solver future, after the request that started it has timed out.

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 import time
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
@@ -66,8 +67,10 @@ class _BoundCacheCollector(Collector):
         self._workers = workers
 
     def collect(self) -> Iterator[Metric]:
-        hits = DEFAULT_CACHE.hits + sum(h for h, _ in self._workers.values())
-        misses = DEFAULT_CACHE.misses + sum(m for _, m in self._workers.values())
+        # Solver threads report this process's own cache: count it once.
+        workers = [c for pid, c in self._workers.items() if pid != os.getpid()]
+        hits = DEFAULT_CACHE.hits + sum(h for h, _ in workers)
+        misses = DEFAULT_CACHE.misses + sum(m for _, m in workers)
         yield CounterMetricFamily(
             "eetc_bound_cache_hits", "McCormick bound-cache hits (all processes).", value=hits
         )
@@ -108,7 +111,7 @@ class ServiceMetrics:
             registry=self.registry,
         )
         self.in_flight = Gauge(
-            "eetc_solves_in_flight", "Solves running now.", registry=self.registry
+            "eetc_solves_in_flight", "Solves running or queued now.", registry=self.registry
         )
         self.worker_cache: dict[int, tuple[int, int]] = {}
         """Last bound-cache (hits, misses) each solver process reported, by pid."""

@@ -1,4 +1,4 @@
-"""A plan as a figure: speeds, creep and forces along the line (km, km/h, m/s, kN)."""
+"""Figures of a plan or of its closed-loop run: speed, creep and forces along the line."""
 
 from __future__ import annotations
 
@@ -6,7 +6,9 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from schemas.line import RailConditionSpan
 from schemas.plan import PlanResponse
+from schemas.simulate import SimulateResponse
 
 PLOT_EXTRA_HINT = "install the plot extra: pip install -e '.[plot]'"
 
@@ -144,3 +146,76 @@ def plot_plan(response: PlanResponse, path: str | Path) -> None:
         f"({response.accuracy.value}) · {response.segments} segments"
     )
     fig.savefig(Path(path), dpi=120)
+
+
+def plot_simulation(
+    response: SimulateResponse,
+    path: str | Path,
+    rail_conditions: Sequence[RailConditionSpan] = (),
+    peak_creep_mps: float | None = None,
+) -> None:
+    """Write a figure of a closed-loop run to `path` (format from the suffix).
+
+    Axes share the position (km): plan, train and wheel rim speed (km/h); creep speed (m/s) with
+    ±`peak_creep_mps`; motor and adhesion force and the pneumatic brake (kN). The non-dry
+    `rail_conditions` the run met are shaded.
+    """
+    try:
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
+    except ImportError as exc:
+        raise RuntimeError(PLOT_EXTRA_HINT) from exc
+
+    ser = response.series
+    x = [p / 1e3 for p in ser.position_m]
+    stretches = [
+        (s.start_m, s.end_m, s.condition.value)
+        for s in rail_conditions
+        if s.condition.value != "dry"
+    ]
+
+    fig = Figure(figsize=(12, 8), layout="constrained")
+    FigureCanvasAgg(fig)
+    ax_v, ax_c, ax_f = fig.subplots(3, 1, sharex=True, height_ratios=[3, 2, 2])
+    kmh = [("reference_speed_mps", "plan", "k", ":"), ("speed_mps", "train", "#1f4e79", "-")]
+    kmh.append(("wheel_speed_mps", "wheel rim", "#e67e22", "--"))
+    for name, label, colour, style in kmh:
+        values = [3.6 * v for v in getattr(ser, name)]
+        ax_v.plot(x, values, color=colour, ls=style, lw=1.1, label=label)
+    ax_v.set_ylabel("speed (km/h)")
+    ax_v.set_ylim(bottom=0)
+
+    ax_c.plot(x, ser.creep_speed_mps, color="#8e44ad", lw=0.9, label="creep speed")
+    if peak_creep_mps is not None:
+        for sign, peak_label in ((1, "±peak creep"), (-1, None)):
+            ax_c.axhline(sign * peak_creep_mps, color="#c0392b", lw=0.8, ls="--", label=peak_label)
+        if max((abs(c) for c in ser.creep_speed_mps), default=0.0) > 5 * peak_creep_mps:
+            ax_c.set_yscale("symlog", linthresh=peak_creep_mps)
+    ax_c.set_ylabel("creep speed (m/s)")
+
+    forces = [
+        ("motor_force_n", "motor force", "#1f4e79", "-"),
+        ("adhesion_force_n", "adhesion force", "#27ae60", "--"),
+        ("mechanical_brake_force_n", "pneumatic brake", "#7f8c8d", ":"),
+    ]
+    for name, label, colour, style in forces:
+        values = [1e-3 * f for f in getattr(ser, name)]
+        ax_f.plot(x, values, color=colour, ls=style, lw=1.0, label=label)
+    ax_f.axhline(0, color="0.5", lw=0.6)
+    ax_f.set_ylabel("force at the rail (kN)")
+    ax_f.set_xlabel("position (km)")
+    if x:
+        ax_f.set_xlim(x[0], x[-1])
+
+    for ax in (ax_v, ax_c, ax_f):
+        _shade(ax, stretches)
+        ax.grid(True, lw=0.4, alpha=0.6)
+        ax.legend(loc="best", fontsize=8, ncols=2, framealpha=0.85)
+
+    r = response
+    fig.suptitle(
+        f"{r.energy_kwh:.1f} kWh net · arrival {r.arrival_time_s:.1f} s ({r.delay_s:+.1f} s) · "
+        f"slip {r.slip_time_s:.1f} s in {r.slip_events} events · anti-slip "
+        f"{'on' if r.anti_slip else 'off'}"
+    )
+    fig.savefig(Path(path), dpi=100)

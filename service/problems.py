@@ -16,6 +16,8 @@ from fastapi.responses import Response
 from pydantic import BaseModel, Field
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
+from service.logs import REQUEST_ID, REQUEST_ID_HEADER
+
 PROBLEM_MEDIA_TYPE = "application/problem+json"
 PROBLEM_BASE_URI = "https://eetc.example/problems/"
 
@@ -37,6 +39,7 @@ class ProblemKind:
 
 
 VALIDATION = ProblemKind("validation", "The request is not valid", 422)
+BAD_REQUEST = ProblemKind("bad-request", "The body cannot be read", 400)
 INFEASIBLE = ProblemKind("infeasible", "No plan satisfies the request", 422)
 NOT_FOUND = ProblemKind("not-found", "Not found", 404)
 METHOD_NOT_ALLOWED = ProblemKind("method-not-allowed", "Method not allowed", 405)
@@ -49,7 +52,9 @@ SOLVER_FAILURE = ProblemKind("solver-failure", "The solver could not produce a p
 DEADLINE = ProblemKind("deadline", "The request deadline passed", 504)
 INTERNAL = ProblemKind("internal", "Internal error", 500)
 
-_BY_STATUS = {k.status: k for k in (NOT_FOUND, METHOD_NOT_ALLOWED, BODY_TOO_LARGE)}
+_BY_STATUS = {k.status: k for k in (BAD_REQUEST, NOT_FOUND, METHOD_NOT_ALLOWED, BODY_TOO_LARGE)}
+_DETAILS = {BAD_REQUEST: "the body cannot be decoded: send JSON text in UTF-8"}
+"""Details that replace the framework's own."""
 
 
 class FieldError(BaseModel):
@@ -131,6 +136,10 @@ _FIELD_PREFIX = re.compile(
 )
 
 
+_UNION_TAGS = {"train": ("preset", "spec")}
+"""Tagged-union fields: pydantic puts the member's tag in the error location, the wire has none."""
+
+
 def error_field(loc: Sequence[int | str], message: str) -> FieldError:
     """A validation error as a dotted field path and its message.
 
@@ -140,6 +149,7 @@ def error_field(loc: Sequence[int | str], message: str) -> FieldError:
     parts = [str(p) for p in loc]
     if parts[:1] == ["body"]:
         parts = parts[1:]
+    parts = [p for k, p in enumerate(parts) if not (k and p in _UNION_TAGS.get(parts[k - 1], ()))]
     message = message.removeprefix("Value error, ")
     match = _FIELD_PREFIX.match(message)
     if match and any(c in match.group(1) for c in "_.["):
@@ -191,13 +201,23 @@ async def _on_http(request: Request, exc: Exception) -> Response:
     kind = _BY_STATUS.get(exc.status_code) or ProblemKind(
         "", HTTPStatus(exc.status_code).phrase, exc.status_code
     )
-    return problem_response(kind, str(exc.detail), request.url.path, headers=exc.headers)
+    detail = _DETAILS.get(kind, str(exc.detail))
+    return problem_response(kind, detail, request.url.path, headers=exc.headers)
 
 
 async def _on_internal(request: Request, exc: Exception) -> Response:
-    log.exception("unhandled error on %s %s", request.method, request.url.path, exc_info=exc)
+    request_id = request.scope.get(REQUEST_ID, "")
+    log.error(
+        "unhandled error on %s %s",
+        request.method,
+        request.url.path,
+        exc_info=exc,
+        extra={"fields": {"request_id": request_id}},
+    )
     detail = "the service failed unexpectedly: retry, and report it if it persists"
-    return problem_response(INTERNAL, detail, request.url.path)
+    # Answered outside the middleware that adds the id, so it is added here.
+    headers = {REQUEST_ID_HEADER: request_id} if request_id else None
+    return problem_response(INTERNAL, detail, request.url.path, headers=headers)
 
 
 def install_problem_handlers(app: FastAPI) -> None:

@@ -13,13 +13,18 @@ DEFAULT_OPENAPI_PATH = Path("openapi/openapi.json")
 
 
 def serve() -> None:
-    """Serve `service.app:app` with the settings' host, port and worker count."""
+    """Serve `service.app:app` with the settings' host, port, workers and concurrency limit.
+
+    The service writes its own JSON access log, so uvicorn's is off.
+    """
     settings = get_settings()
     uvicorn.run(
         "service.app:app",
         host=settings.host,
         port=settings.port,
         workers=settings.workers,
+        limit_concurrency=settings.limit_concurrency,
+        access_log=False,
     )
 
 

@@ -4,11 +4,22 @@ from __future__ import annotations
 
 import os
 from functools import lru_cache
-from typing import Annotated
+from typing import Annotated, Any, Literal
 
 from fastapi import Depends
-from pydantic import Field
+from pydantic import Field, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
+
+from schemas.base import MAX_SEGMENTS
+
+TEST_PROFILE: dict[str, Any] = {
+    "max_segments": 200,
+    "request_deadline_s": 10.0,
+    "solver_time_limit_s": 5.0,
+    "max_concurrent_solves": 2,
+}
+"""What `EETC_PROFILE=test` changes: small plans and short deadlines, so fuzzed requests stay fast
+(any setting given explicitly still wins)."""
 
 
 class Settings(BaseSettings):
@@ -16,23 +27,49 @@ class Settings(BaseSettings):
 
     model_config = SettingsConfigDict(env_prefix="EETC_", frozen=True)
 
+    profile: Literal["production", "test"] = "production"
+    """`test` applies `TEST_PROFILE` under the settings given."""
     host: str = "127.0.0.1"
     port: Annotated[int, Field(ge=0, le=65_535)] = 8000
     workers: Annotated[int, Field(ge=1)] = 1
     """uvicorn worker processes; each starts its own `max_concurrent_solves` solver processes."""
+    limit_concurrency: Annotated[int | None, Field(ge=1)] = 128
+    """Connections and tasks per uvicorn worker before it answers a bare 503 (null: no limit)."""
     solver_time_limit_s: Annotated[float, Field(gt=0)] = 20.0
     """Time limit of one solver call (s)."""
     request_deadline_s: Annotated[float, Field(gt=0)] = 30.0
     """Deadline over a whole plan or re-plan request, queueing included (s)."""
     max_concurrent_solves: Annotated[int, Field(ge=0)] = os.cpu_count() or 1
-    """Solver processes, and solves in flight before the service answers 503."""
+    """Solver processes (0: the service cannot solve)."""
+    max_queued_solves: Annotated[int, Field(ge=0)] = 2
+    """Solves that may wait for a solver process; one more is answered 503 with Retry-After."""
+    solver_mode: Literal["process", "thread"] = "process"
+    """`process`: solver processes (the event loop stays responsive); `thread`: in-process."""
+    max_segments: Annotated[int, Field(ge=2, le=MAX_SEGMENTS)] = MAX_SEGMENTS
+    """Mesh segments a request may ask for (at most the schema's cap)."""
     max_body_bytes: Annotated[int, Field(ge=1)] = 2 * 1024 * 1024
     plan_store_path: str = "eetc-plans.sqlite3"
     plan_store_max_plans: Annotated[int, Field(ge=1)] = 10_000
-    api_key: str | None = None
-    """When set, plan and re-plan requests must carry it in the `X-API-Key` header."""
+    api_key: Annotated[str | None, Field(min_length=1)] = None
+    """When set, solving requests must carry it (`Authorization: Bearer …` or `X-API-Key`)."""
+    metrics_require_key: bool = False
+    """With an API key set, /metrics and /timing require it too."""
+    access_log: bool = True
+    """One JSON line per request on stderr."""
     cors_origins: list[str] = []
     """Browser origins allowed to call the service, as JSON: `EETC_CORS_ORIGINS='["https://…"]'`."""
+
+    @model_validator(mode="before")
+    @classmethod
+    def _apply_profile(cls, data: Any) -> Any:
+        if isinstance(data, dict) and data.get("profile") == "test":
+            return {**TEST_PROFILE, **data}
+        return data
+
+    @classmethod
+    def for_tests(cls, **overrides: Any) -> Settings:
+        """The test profile with `overrides` (environment variables still apply beneath them)."""
+        return cls(profile="test", **overrides)
 
 
 @lru_cache

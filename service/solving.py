@@ -17,12 +17,23 @@ from __future__ import annotations
 
 import asyncio
 import multiprocessing
-from concurrent.futures import Future, ProcessPoolExecutor
-from concurrent.futures.process import BrokenProcessPool
+import threading
+from collections.abc import Callable
+from concurrent.futures import (
+    BrokenExecutor,
+    Executor,
+    Future,
+    ProcessPoolExecutor,
+    ThreadPoolExecutor,
+)
+from typing import Literal, TypeVar
 
 from service import worker
 from service.limits import SolveSlots
 from service.worker import Failed, PlanJob, Solved
+
+J = TypeVar("J")
+R = TypeVar("R")
 
 
 class Overloaded(Exception):
@@ -34,12 +45,21 @@ class SolverUnavailable(Exception):
 
 
 class SolverPool:
-    """`capacity` solver processes and as many solve slots; 0 means the service cannot solve."""
+    """`processes` solver processes; 0 means the service cannot solve.
 
-    def __init__(self, capacity: int) -> None:
-        self.slots = SolveSlots(capacity)
+    A solve slot is taken by each job running or waiting: `queued` jobs may wait for a process,
+    the next one is refused. `mode="thread"` runs the jobs in threads of this process instead (no
+    start-up cost, but the solves contend with the event loop for the GIL).
+    """
+
+    def __init__(
+        self, processes: int, mode: Literal["process", "thread"] = "process", queued: int = 0
+    ) -> None:
+        self.processes = processes
+        self.slots = SolveSlots(processes + queued if processes else 0)
+        self.mode = mode
         self.warm_modes: tuple[str, ...] = ()
-        self._executor: ProcessPoolExecutor | None = None
+        self._executor: Executor | None = None
 
     @property
     def ready(self) -> bool:
@@ -48,26 +68,37 @@ class SolverPool:
 
     async def start(self) -> None:
         """Start the processes and wait until every one has warmed its bound cache."""
-        if self.slots.capacity == 0:
+        if self.processes == 0:
             return
-        context = multiprocessing.get_context("spawn")  # a fork could inherit held locks
-        started = context.Barrier(self.slots.capacity)
-        self._executor = ProcessPoolExecutor(
-            max_workers=self.slots.capacity,
-            mp_context=context,
-            initializer=worker.start_process,
-            initargs=(started,),
-        )
+        if self.mode == "thread":
+            self._executor = ThreadPoolExecutor(
+                max_workers=self.processes,
+                thread_name_prefix="solver",
+                initializer=worker.start_process,
+                initargs=(threading.Barrier(self.processes),),
+            )
+        else:
+            context = multiprocessing.get_context("spawn")  # a fork could inherit held locks
+            self._executor = ProcessPoolExecutor(
+                max_workers=self.processes,
+                mp_context=context,
+                initializer=worker.start_solver_process,
+                initargs=(context.Barrier(self.processes),),
+            )
         # Submitted together, each job spawns its own process; the barrier holds them all.
-        jobs = [self._executor.submit(worker.warmed_modes) for _ in range(self.slots.capacity)]
+        jobs = [self._executor.submit(worker.warmed_modes) for _ in range(self.processes)]
         modes = await asyncio.gather(*(asyncio.wrap_future(f) for f in jobs))
         self.warm_modes = tuple(str(m) for m in modes[0])
 
     async def run(self, job: PlanJob) -> Solved | Failed:
-        """Solve `job` in a solver process.
+        """Solve `job` in a solver process (see `submit`)."""
+        return await self.submit(worker.run, job)
+
+    async def submit(self, fn: Callable[[J], R], job: J) -> R:
+        """Run `fn(job)` in a solver process, in a solve slot (`fn` module-level, picklable).
 
         Raises `Overloaded` when every slot is taken, `SolverUnavailable` when no process runs.
-        A cancelled caller does not free the slot early: it frees when the solve really ends.
+        A cancelled caller does not free the slot early: it frees when the job really ends.
         """
         if not self.slots.try_acquire():
             raise Overloaded
@@ -76,19 +107,19 @@ class SolverPool:
             self.slots.release()
             raise SolverUnavailable
         try:
-            future: Future[Solved | Failed] = executor.submit(worker.run, job)
-        except BrokenProcessPool:
+            future: Future[R] = executor.submit(fn, job)
+        except BrokenExecutor:
             self.slots.release()
             await self._restart(executor)
             raise SolverUnavailable from None
         future.add_done_callback(lambda _: self.slots.release())
         try:
             return await asyncio.wrap_future(future)
-        except BrokenProcessPool:
+        except BrokenExecutor:
             await self._restart(executor)
             raise SolverUnavailable from None
 
-    async def _restart(self, broken: ProcessPoolExecutor) -> None:
+    async def _restart(self, broken: Executor) -> None:
         if self._executor is broken:
             self.warm_modes = ()
             broken.shutdown(wait=False, cancel_futures=True)

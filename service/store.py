@@ -64,8 +64,9 @@ class SqlitePlanStore:
         self._lock = threading.Lock()
         self._conn = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None)
         self._conn.execute("PRAGMA journal_mode=WAL")
-        # WAL with NORMAL loses at most the last commits on power loss, never the file.
-        self._conn.execute("PRAGMA synchronous=NORMAL")
+        # FULL: a commit is on disk before the plan is answered, so that no acknowledged plan is
+        # lost, not even on power loss (NORMAL would keep the file but may drop the last commits).
+        self._conn.execute("PRAGMA synchronous=FULL")
         self._conn.execute(_SCHEMA)
 
     def put(self, record: PlanRecord) -> None:

@@ -8,12 +8,14 @@ from __future__ import annotations
 
 import json
 import os
+import threading
+import time
 from dataclasses import dataclass
 from enum import StrEnum
 from threading import Barrier
 
 from schemas.line import RailCondition
-from schemas.plan import PlanRequest, Timings
+from schemas.plan import PlanRequest, PlanResponse, Timings, WheelsetForm
 from schemas.replan import RunState
 from schemas.train import CRH380AL
 from service.replan import replan
@@ -27,6 +29,10 @@ WARM_MODES = (RailCondition.dry, RailCondition.low_adhesion)
 WARM_SAFETY_FACTOR = 0.9
 STARTUP_TIMEOUT_S = 120.0
 """How long a solver process waits for the others to start (s)."""
+PARENT_CHECK_S = 1.0
+"""How often a solver process checks that the service that started it still runs (s)."""
+OVERSPEED_WARNING = "cannot brake in time"
+"""In the warning of a plan from a state too fast to brake for a limit ahead."""
 
 
 @dataclass(frozen=True)
@@ -54,15 +60,19 @@ class Solved:
     cache_counts: tuple[int, int]
     """This process's bound-cache (hits, misses) after the solve."""
     pid: int
+    segments: int
+    bound_cache_hit: bool | None
+    """Every rail mode's bounds came from the cache (None: no bounds, conventional model)."""
 
 
 class FailureKind(StrEnum):
-    """Why a job has no plan (the solver's error classes)."""
+    """Why a job has no plan (the solver's error classes, or a plan that fails its checks)."""
 
     infeasible = "infeasible"
     time_limit = "time_limit"
     numerical = "numerical"
     data = "data"
+    checks_failed = "checks_failed"
 
 
 @dataclass(frozen=True)
@@ -89,9 +99,40 @@ def start_process(started: Barrier) -> None:
     started.wait(STARTUP_TIMEOUT_S)
 
 
+def start_solver_process(started: Barrier) -> None:
+    """Initializer of a solver process: `start_process`, and exit when the service is gone.
+
+    A service killed outright (SIGKILL, OOM) cannot stop its pool: without this its solver
+    processes would live on as orphans.
+    """
+    parent = os.getppid()
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(PARENT_CHECK_S)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
+    start_process(started)
+
+
 def warmed_modes() -> tuple[RailCondition, ...]:
     """The rail modes whose bounds this process holds from its start."""
     return _warmed
+
+
+def unexplained_failures(response: PlanResponse) -> list[str]:
+    """The enforced checks a plan fails that nothing in it explains.
+
+    The paper's wheelset form fails checks by design (it is kept to compare against); a train
+    too fast to brake for a limit ahead exceeds it, and the plan's warning says so.
+    """
+    if response.wheelset is WheelsetForm.paper:
+        return []
+    failed = [c.name for c in response.checks if c.enforced and not c.passed]
+    if any(OVERSPEED_WARNING in w for w in response.warnings):
+        failed = [name for name in failed if name != "speed_limit"]
+    return failed
 
 
 def run(job: PlanJob) -> Solved | Failed:
@@ -121,6 +162,13 @@ def run(job: PlanJob) -> Solved | Failed:
     except DataError as exc:
         return Failed(FailureKind.data, str(exc), field=exc.field)
     response = outcome.response
+    failed = unexplained_failures(response)
+    if failed:
+        return Failed(
+            FailureKind.checks_failed,
+            f"the plan fails its enforced checks {', '.join(failed)}: no plan is answered; retry "
+            "with other options (a shorter running time, accuracy refined)",
+        )
     return Solved(
         plan_id=response.plan_id,
         status=response.status.value,
@@ -131,4 +179,6 @@ def run(job: PlanJob) -> Solved | Failed:
         windows_json=json.dumps(outcome.windows),
         cache_counts=(DEFAULT_CACHE.hits, DEFAULT_CACHE.misses),
         pid=os.getpid(),
+        segments=response.segments,
+        bound_cache_hit=all(b.from_cache for b in response.bounds) if response.bounds else None,
     )

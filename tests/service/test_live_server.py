@@ -1,9 +1,11 @@
-"""The real server (uvicorn subprocess on 127.0.0.1): re-plans survive a restart; /health stays
-responsive while the solver processes are saturated."""
+"""The real server (uvicorn subprocess on 127.0.0.1): re-plans survive a restart and a kill;
+/health stays responsive while the solver processes are saturated."""
 
 from __future__ import annotations
 
+import contextlib
 import os
+import signal
 import socket
 import subprocess
 import sys
@@ -50,7 +52,10 @@ class LiveServer:
         cmd = [sys.executable, "-m", "uvicorn", "service.app:app", "--host", "127.0.0.1"]
         cmd += ["--port", str(self.port), "--log-level", "warning"]
         log = (self.tmp / "server.log").open("ab")
-        self.proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=log, stderr=log)
+        # A session of its own, so that a test can end whatever a kill leaves behind.
+        self.proc = subprocess.Popen(
+            cmd, cwd=ROOT, env=env, stdout=log, stderr=log, start_new_session=True
+        )
         deadline = time.monotonic() + STARTUP_TIMEOUT_S
         while time.monotonic() < deadline:
             assert self.proc.poll() is None, (self.tmp / "server.log").read_text()
@@ -66,6 +71,42 @@ class LiveServer:
         if self.proc is not None and self.proc.poll() is None:
             self.proc.terminate()
             self.proc.wait(timeout=30)
+
+    def kill(self) -> list[int]:
+        """SIGKILL the server process alone, as a crash would; the pids of its children."""
+        assert self.proc is not None
+        children = _children(self.proc.pid)
+        self.proc.kill()
+        self.proc.wait(timeout=30)
+        return children
+
+    def kill_leftovers(self) -> None:
+        """SIGKILL whatever of the server's process group still runs."""
+        assert self.proc is not None
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(self.proc.pid, signal.SIGKILL)
+
+
+def _children(pid: int) -> list[int]:
+    """The pids whose parent is `pid`, from /proc."""
+    out = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                stat = (entry / "stat").read_text()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+                out.append(int(entry.name))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    """The process runs (a zombie waiting to be reaped does not)."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
 
 
 @pytest.fixture(scope="module")
@@ -150,3 +191,57 @@ def test_health_answers_while_the_solvers_are_busy(
         f"\n/health during {len(statuses)} plans: worst {max(latencies_ms):.1f} ms, "
         f"median {float(np.median(latencies_ms)):.1f} ms over {len(latencies_ms)} probes"
     )
+
+
+KILL_AFTER_ACKNOWLEDGED = 12
+"""Re-plans answered 200 before the kill; the clients keep sending while it lands."""
+REPLAN_CLIENTS = 3
+ORPHAN_TIMEOUT_S = 10.0
+
+
+def test_acknowledged_plans_survive_a_kill(
+    server: LiveServer, request_factory: Callable[..., PlanRequest]
+) -> None:
+    planned = _post(f"{server.url}/plan", request_factory().model_dump(mode="json"))
+    body = {"plan_id": planned["plan_id"], "state": _state_at(planned, STATE_AT_M)}
+    body["rail_conditions"] = [{"start_m": 1_000.0, "end_m": 8_000.0, "condition": "wet"}]
+    acknowledged = [planned["plan_id"]]
+    lock = threading.Lock()
+    killed = threading.Event()
+
+    def client() -> None:
+        with httpx.Client(timeout=30) as c:
+            while not killed.is_set():
+                try:
+                    response = c.post(f"{server.url}/replan", json=body)
+                except httpx.TransportError:
+                    return
+                if response.status_code == 200:
+                    with lock:
+                        acknowledged.append(response.json()["plan_id"])
+
+    clients = [threading.Thread(target=client) for _ in range(REPLAN_CLIENTS)]
+    for t in clients:
+        t.start()
+    deadline = time.monotonic() + 60
+    while len(acknowledged) <= KILL_AFTER_ACKNOWLEDGED and time.monotonic() < deadline:
+        time.sleep(0.01)
+    children = server.kill()
+    killed.set()
+    for t in clients:
+        t.join()
+    assert len(acknowledged) > KILL_AFTER_ACKNOWLEDGED
+    # The solver processes notice their service is gone and exit: no orphans.
+    try:
+        deadline = time.monotonic() + ORPHAN_TIMEOUT_S
+        while any(_alive(pid) for pid in children) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert children and not any(_alive(pid) for pid in children)
+    finally:
+        server.kill_leftovers()
+
+    server.start()
+    with httpx.Client(timeout=60) as c:
+        for plan_id in acknowledged:
+            response = c.post(f"{server.url}/replan", json={**body, "plan_id": plan_id})
+            assert response.status_code == 200, (plan_id, response.text)
