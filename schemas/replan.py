@@ -12,8 +12,8 @@ from schemas.plan import PlanRequest, check_plan_source
 
 PlanId = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[0-9A-Za-z_-]+$")]
 
-MIN_TRACK_AHEAD_M = 1.0
-"""Track a re-plan needs ahead of the train (m)."""
+MIN_TRACK_AHEAD_M = 50.0
+"""Track a re-plan needs ahead of the train (m): closer to the stop the driver only stops."""
 MAX_LATENESS_RUNNING_TIMES = 1.0
 """How many whole running times a state may be late before its clock counts as wrong."""
 
@@ -64,7 +64,7 @@ class ReplanRequest(RequestModel):
             raise ValueError(
                 f"state.position_m = {self.state.position_m:g} m is less than "
                 f"{MIN_TRACK_AHEAD_M:g} m before the line end (line.length_m = {length_m:g} m): "
-                "a re-plan needs track ahead of the train"
+                "the train is stopping; re-plan only with more track ahead"
             )
         running_time_s = request.timetable.running_time_s
         late_limit_s = running_time_s * (1 + MAX_LATENESS_RUNNING_TIMES)

@@ -13,6 +13,8 @@ import numpy as np
 
 from schemas.line import Line, RailCondition, RailConditionSpan
 
+MIN_PIECE_M = 1.0
+"""Change points closer than this (m) to each other or to the mesh ends are merged."""
 GRADING = np.array([0.125, 0.25, 0.5])
 """Where a graded end segment is split, as shares of its length from the standstill end."""
 CURVE_RESISTANCE_PERMILLE_M = 600.0
@@ -61,6 +63,20 @@ def _step_values(starts: np.ndarray, values: np.ndarray, at: np.ndarray) -> np.n
     return values[np.clip(idx, 0, len(values) - 1)]
 
 
+def _merge_close(cuts: np.ndarray, min_gap_m: float) -> np.ndarray:
+    """Drop cut points closer than `min_gap_m` to the previous kept one (the ends always stay).
+
+    A measured train position a few millimetres before a change point would otherwise make a
+    segment of almost no length, which the interior-point method cannot scale.
+    """
+    kept = [cuts[0]]
+    for c in cuts[1:-1]:
+        if c - kept[-1] >= min_gap_m and cuts[-1] - c >= min_gap_m:
+            kept.append(c)
+    kept.append(cuts[-1])
+    return np.asarray(kept)
+
+
 def condition_at(
     spans: list[RailConditionSpan], positions_m: np.ndarray
 ) -> tuple[RailCondition, ...]:
@@ -101,7 +117,10 @@ def build_mesh(
     change_points += [c.start_m for c in line.curves]
     for span in rail_conditions:
         change_points += [span.start_m, span.end_m]
-    cuts = np.unique(np.clip(np.asarray([start_m, end_m, *change_points], float), start_m, end_m))
+    cuts = _merge_close(
+        np.unique(np.clip(np.asarray([start_m, end_m, *change_points], float), start_m, end_m)),
+        min(MIN_PIECE_M, span_m / 4),
+    )
 
     pieces = np.diff(cuts)
     counts = np.maximum(1, np.rint(pieces / target)).astype(int)

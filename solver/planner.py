@@ -26,7 +26,7 @@ from schemas.plan import (
 from solver.adhesion import creep_curve, mode_masks, psi, psi_tangent_in_b
 from solver.bounds import DEFAULT_CACHE, BoundsCache, ModeBox
 from solver.checks import run_checks, segment_energy_j
-from solver.errors import InfeasibleKind, ProgramInfeasible
+from solver.errors import InfeasibleKind, ProgramInfeasible, SolverTimeLimitError
 from solver.mesh import Mesh, build_mesh
 from solver.models import AdhesionSetup, Boundary, Solution
 from solver.profiles import advice_from_profile, build_profile
@@ -103,12 +103,26 @@ class PlanOutcome:
 
 @dataclass
 class _Clock:
+    """Counts a plan's solves and holds its deadline: the time limit covers all of them."""
+
+    deadline: float = float("inf")
+    """perf_counter() value by which every solve of the plan must end."""
     build_s: float = 0.0
     solve_s: float = 0.0
     solves: int = 0
 
+    def left_s(self, time_limit_s: float) -> float:
+        """Time for the next solve (s); raises `SolverTimeLimitError` when none is left."""
+        left = min(time_limit_s, self.deadline - time.perf_counter())
+        if left <= 0:
+            raise SolverTimeLimitError(
+                f"the plan's solves used up the time limit of {time_limit_s:g} s: "
+                "use fewer segments"
+            )
+        return left
+
     def run(self, problem: DirectProblem, time_limit_s: float) -> Solution:
-        sol = solve_direct(problem, time_limit_s=time_limit_s)
+        sol = solve_direct(problem, time_limit_s=self.left_s(time_limit_s))
         self.build_s += problem.build_s
         self.solve_s += sol.solve_s
         self.solves += 1
@@ -326,7 +340,7 @@ def _minimum_time_s(
 ) -> float:
     """The fastest run's time (s) under the request's model; raises `Infeasible` if none."""
     fastest = replace(boundary, running_time_s=None)
-    clock = _Clock()
+    clock = _Clock(deadline=time.perf_counter() + time_limit_s)
     if request.options.model == ModelKind.conventional:
         return float(clock.run(_build(mesh, train, fastest, None), time_limit_s).tau.sum())
     _, sol = _adhesion_solve(request, train, mesh, fastest, boxes, clock, time_limit_s)
@@ -536,7 +550,8 @@ def _hardest_braking(
     runs under limits raised to what that braking reaches, on time if it still can.
     """
     soft = replace(boundary, running_time_s=None, soft_speed_limits=True)
-    _, _, braking = _solve(request, train, mesh, soft, boxes, _Clock(), time_limit_s)
+    scratch = _Clock(deadline=clock.deadline)
+    _, _, braking = _solve(request, train, mesh, soft, boxes, scratch, time_limit_s)
     warnings.append(_overspeed_warning(mesh, braking))
     # The raised limits stay soft: the second solve's tangents differ a little from the first's,
     # and a hard limit a hair below its braking would be met through u < √b instead.
@@ -603,7 +618,7 @@ def plan(
         t_run = None
     boundary = _boundary(request, start, t_run)
     mesh = _mesh(request, train, boundary, start.position_m)
-    clock = _Clock()
+    clock = _Clock(deadline=started + time_limit_s)
     boxes: dict[str, tuple[ModeBox, bool]] = {}
     if o.model == ModelKind.adhesion:
         boxes = _mode_boxes(mesh, train, o.safety_factor, cache)
@@ -613,7 +628,7 @@ def plan(
             request, train, mesh, boundary, boxes, clock, time_limit_s, standing
         )
     except Infeasible:
-        reason = _diagnose(request, train, mesh, boundary, boxes, time_limit_s)
+        reason = _diagnose(request, train, mesh, boundary, boxes, clock.left_s(time_limit_s))
         if not (allow_overspeed and reason.kind is InfeasibleKind.start_speed):
             raise reason from None
         try:

@@ -266,7 +266,7 @@ CATALOGUE: dict[str, Bad] = {
         "/replan", _replan(_set("state.position_m", 12_000)), 422, "state.position_m"
     ),
     "replan at the line end": Bad(
-        "/replan", _replan(_set("state.position_m", LENGTH_M - 0.5)), 422, "state.position_m"
+        "/replan", _replan(_set("state.position_m", LENGTH_M - 20.0)), 422, "state.position_m"
     ),
     "replan more than a running time late": Bad(
         "/replan", _replan(_set("state.elapsed_s", 721)), 422, "state.elapsed_s"
