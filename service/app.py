@@ -60,7 +60,7 @@ from service.settings import Settings, SettingsDep, get_settings
 from service.solving import Overloaded, SolverPool, SolverUnavailable
 from service.store import PlanRecord, PlanStore, SqlitePlanStore
 from service.worker import Failed, FailureKind, PlanJob, Solved
-from solver.planner import SERVICE_VERSION
+from solver.planner import SERVICE_VERSION, StandingPlan
 
 NOT_READY_RETRY_S = 5
 J = TypeVar("J")
@@ -296,6 +296,14 @@ async def _stored_request(runtime: Runtime, plan_id: str) -> PlanRequest:
     return _request_of(await _stored(runtime, plan_id))
 
 
+def _standing_plan(record: PlanRecord) -> StandingPlan | None:
+    """The stored plan's speeds and forces, placing a re-plan's tangents (None if unreadable)."""
+    try:
+        return StandingPlan.from_response(PlanResponse.model_validate_json(record.response_json))
+    except ValidationError:
+        return None
+
+
 def _request_of(record: PlanRecord) -> PlanRequest:
     """A stored plan's request; 422 when it no longer passes this version's validation."""
     try:
@@ -385,8 +393,11 @@ async def replan_run(
     A train that cannot make the timetable any more gets the fastest run, `status: delayed`.
     """
     with _deadline(request, settings) as left_s:
+        standing = None
         if body.plan_id is not None:
-            base = await _stored_request(runtime, body.plan_id)
+            record = await _stored(runtime, body.plan_id)
+            base = _request_of(record)
+            standing = _standing_plan(record)
         else:
             assert body.plan_request is not None  # the model holds exactly one of the two
             base = body.plan_request
@@ -401,6 +412,7 @@ async def replan_run(
             time_limit_s=min(settings.solver_time_limit_s, left_s),
             state=body.state,
             replanned_from=body.plan_id,
+            standing=standing,
         )
         return await _solve(runtime, job)
 

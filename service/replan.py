@@ -9,7 +9,7 @@ from schemas.plan import PlanRequest, PlanStatus
 from schemas.replan import RunState
 from solver.bounds import DEFAULT_CACHE, BoundsCache
 from solver.errors import InfeasibleKind, ProgramInfeasible
-from solver.planner import PlanOutcome, RunStart, plan
+from solver.planner import PlanOutcome, RunStart, StandingPlan, plan
 
 
 def replan(
@@ -20,6 +20,7 @@ def replan(
     replanned_from: str | None,
     time_limit_s: float,
     cache: BoundsCache = DEFAULT_CACHE,
+    standing: StandingPlan | None = None,
 ) -> PlanOutcome:
     """Plan from `state` to the line end in the time left (`running_time_s − elapsed_s`).
 
@@ -38,6 +39,7 @@ def replan(
         "time_limit_s": time_limit_s,
         "plan_id": plan_id,
         "allow_overspeed": True,
+        "standing": standing,
     }
     if remaining_s > 0:
         try:

@@ -21,7 +21,7 @@ from schemas.train import CRH380AL
 from service.replan import replan
 from solver.bounds import DEFAULT_CACHE
 from solver.errors import DataError, NumericalSolverError, ProgramInfeasible, SolverTimeLimitError
-from solver.planner import plan
+from solver.planner import StandingPlan, plan
 from solver.train import TrainModel
 
 WARM_MODES = (RailCondition.dry, RailCondition.low_adhesion)
@@ -44,6 +44,8 @@ class PlanJob:
     time_limit_s: float
     state: RunState | None = None
     replanned_from: str | None = None
+    standing: StandingPlan | None = None
+    """The plan a re-plan replaces (its speeds place the adhesion model's tangents)."""
 
 
 @dataclass(frozen=True)
@@ -147,6 +149,7 @@ def run(job: PlanJob) -> Solved | Failed:
                 plan_id=job.plan_id,
                 replanned_from=job.replanned_from,
                 time_limit_s=job.time_limit_s,
+                standing=job.standing,
             )
     except ProgramInfeasible as exc:
         return Failed(
