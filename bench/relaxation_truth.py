@@ -3,7 +3,7 @@
 For each line and wheelset form (linearised fast and refined, paper fast) it plans with Clarabel,
 solves the non-convex model warm-started from that plan, and prints side by side: the energies
 (kWh) and their difference, the convex plan priced with the creep the true law needs, the largest
-rail force beyond what the motor and the wheelset inertia back (kN, MODEL.md §5), the McCormick
+rail force beyond what the motor and the wheelset inertia back (kN, docs/model.md §5), the McCormick
 accuracy (paper eq. 41–42) and the solve times. Needs casadi (the `dev` extra).
 
     python bench/relaxation_truth.py [--segment-length 100] [--budget 120]

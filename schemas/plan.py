@@ -251,7 +251,7 @@ class ModeBounds(WireModel):
 
 
 class Check(WireModel):
-    """One a-posteriori physics check (MODEL.md §5): the figure, its limit and the verdict."""
+    """One a-posteriori physics check (docs/model.md §5): the figure, its limit and the verdict."""
 
     name: str
     value: float

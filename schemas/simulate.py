@@ -1,4 +1,4 @@
-"""Closed-loop simulation request and response (MODEL.md §6): a plan tracked on the actual rail."""
+"""Closed-loop simulation request and response (docs/model.md §6): a plan on the actual rail."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Closed-loop simulation jobs: a plan tracked in time on the actual rail (MODEL.md §6).
+"""Closed-loop simulation jobs: a plan tracked in time on the actual rail (docs/model.md §6).
 
 The simulation is CPU-bound (≈ 3 µs a step, 166 000 steps for 100 km at 10 ms), so it runs in
 the solver processes like a solve; this module imports no web framework. The plan crosses the

@@ -2,7 +2,7 @@
 
 Creep curve (paper eq. 6): γ(vs) = Cc e^(−Ca vs) − Cd e^(−Cb vs) for vs ≥ 0, odd in vs.
 Speed decay (paper eq. 8): ψ(v) = (C1 + C2/(C3 + v_kmh)) / (C1 + C2/C3), so ψ(0) = 1.
-Rail modes follow the SFERA / EN 15595 categories with Cc = Cd = s (MODEL.md §4).
+Rail modes follow the SFERA / EN 15595 categories with Cc = Cd = s (docs/model.md §4).
 """
 
 from __future__ import annotations

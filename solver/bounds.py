@@ -1,4 +1,4 @@
-"""Tightened McCormick bounds for μ = ψ·γ, valid from the train and rail mode alone (MODEL.md §3).
+"""Tightened McCormick bounds for μ = ψ·γ from the train and rail mode alone (docs/model.md §3).
 
 The per-mode box depends only on the train, the rail condition and the safety factor, so it is
 computed once and cached: a plan or re-plan in a cached mode needs no pre-optimisation. The cache

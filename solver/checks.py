@@ -1,4 +1,4 @@
-"""A-posteriori physics checks of a returned plan (MODEL.md §5), from the plan's own numbers.
+"""A-posteriori physics checks of a returned plan (docs/model.md §5), from the plan's own numbers.
 
 Everything here is recomputed from node speeds (√b), times and forces in SI units; nothing reads
 solver internals except the relaxation-tightness check, whose whole point is to compare them.
@@ -75,7 +75,7 @@ def run_checks(
     safety_factor: float,
     loss_j: np.ndarray,
 ) -> list[Check]:
-    """All checks of MODEL.md §5; `enforced=False` marks figures the model does not bind."""
+    """All checks of docs/model.md §5; `enforced=False` marks figures the model does not bind."""
     ph = plan_physics(mesh, sol)
     v = ph.speed_mps
     lim = mesh.node_limit_mps

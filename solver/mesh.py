@@ -1,4 +1,4 @@
-"""Two-level space discretisation of a line (MODEL.md §1).
+"""Two-level space discretisation of a line (docs/model.md §1).
 
 First split at every change of speed limit, gradient, curve and rail condition, then subdivide each
 piece into segments proportional to its length, so that no segment straddles a change point: each

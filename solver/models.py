@@ -1,4 +1,4 @@
-"""The two EETC second-order cone programs (MODEL.md §2–3), vectorised over segments.
+"""The two EETC second-order cone programs (docs/model.md §2–3), vectorised over segments.
 
 Variables are non-dimensional (km, 100 m/s, 100 kN, 10 s): in raw SI units Clarabel needs about
 three times the iterations. Node variables: b ≈ v², u ≈ v. Segment variables: time τ, motor force
@@ -186,7 +186,7 @@ def _adhesion_part(
     fm: cp.Variable,
     fmec: cp.Variable,
 ) -> tuple[dict[str, cp.Expression], cp.Expression, cp.Expression | float]:
-    """Wheelset, creep and the McCormick envelope of μ = ψ·γ (MODEL.md §3).
+    """Wheelset, creep and the McCormick envelope of μ = ψ·γ (docs/model.md §3).
 
     Returns the new variables, the creep loss (scaled energy per segment) and the objective penalty.
     """

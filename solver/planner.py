@@ -1,4 +1,4 @@
-"""Request → plan: mesh → bounds → model → solve → checks → response (MODEL.md §1–5).
+"""Request → plan: mesh → bounds → model → solve → checks → response (docs/model.md §1–5).
 
 The service and the CLI both call `plan` and `minimum_running_time`; nothing here knows HTTP.
 """
@@ -238,7 +238,7 @@ def loss_weight(
     speed_mps: np.ndarray,
     motor_share: np.ndarray | float = 1.0,
 ) -> np.ndarray:
-    """Creep-loss weight: loss ≈ weight · D · vs² (J), MODEL.md §3.
+    """Creep-loss weight: loss ≈ weight · D · vs² (J), docs/model.md §3.
 
     The motor turns the wheel at v + vs, so its work exceeds F_m·D by F_m·vs·D/v; with
     f_ele = k W g ψ̂ p0 vs and F_m = share · f_ele that is (share k W g ψ̂ p0 / v) · D · vs².
@@ -412,7 +412,7 @@ def _refine(
     clock: _Clock,
     time_limit_s: float,
 ) -> tuple[AdhesionSetup, Solution]:
-    """Per-segment creep secants and shrinking ψ/γ windows until err_max < 1% (MODEL.md §3.3)."""
+    """Per-segment creep secants and shrinking ψ/γ windows until err_max < 1% (docs/model.md §3)."""
     k = setup.safety_factor
     wg = train.powered_mass_kg * G
     half_psi = np.full(mesh.n, 0.05)

@@ -1,4 +1,4 @@
-"""Closed-loop time-domain simulation of a plan on the actual rail (MODEL.md §6).
+"""Closed-loop time-domain simulation of a plan on the actual rail (docs/model.md §6).
 
 State: position s, body speed v, creep vs = w − v (w: rim speed of the powered wheelsets); fixed
 step h ≤ 10 ms.

@@ -179,7 +179,7 @@ def _adhesion_part(
     fel: Affine,
     fm: Affine,
 ) -> tuple[dict[str, Affine], Affine, Affine]:
-    """Creep, the McCormick envelope of μ = ψ·γ and the paper's wheelset (MODEL.md §3).
+    """Creep, the McCormick envelope of μ = ψ·γ and the paper's wheelset (docs/model.md §3).
 
     `fel` is the rail force through the powered wheels, `fm` the motor force at the rail.
     """

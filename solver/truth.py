@@ -1,4 +1,4 @@
-"""The original non-convex adhesion model (MODEL.md §3), solved with IPOPT, to verify the SOCPs.
+"""The original non-convex adhesion model (docs/model.md §3), solved by IPOPT to verify the SOCPs.
 
 Same mesh, train and boundary as a convex plan, but nothing relaxed or linearised: node speeds v
 (b = v² exactly), segment times τ = 2D/(v_{i−1} + v_i), node rim speeds w = ω R_w with the exact
@@ -40,7 +40,7 @@ class TruthResult:
     iterations: int
     wall_s: float
     wheelset_excess: float
-    """max (f_ele − F_m − (J_w/R_w²) max(0, −a)) / F_tr_max over segments (MODEL.md §5)."""
+    """max (f_ele − F_m − (J_w/R_w²) max(0, −a)) / F_tr_max over segments (docs/model.md §5)."""
     speed_mps: np.ndarray
     """Node speeds v (N + 1)."""
     rim_speed_mps: np.ndarray
@@ -66,7 +66,7 @@ class TruthResult:
 def motor_energy_j(train: TrainModel, work_j: np.ndarray, rim_over_speed: np.ndarray) -> np.ndarray:
     """Net electric energy per segment of motor work F_m D scaled by the rim/train speed ratio (J).
 
-    The motor turns the wheel at w̄ = v̄ + vs, so its work is F_m D w̄/v̄ (MODEL.md §3, creep loss).
+    The motor turns the wheel at w̄ = v̄ + vs, so its work is F_m D w̄/v̄ (docs/model.md §3).
     """
     s = train.spec
     shaft = work_j * rim_over_speed

@@ -131,7 +131,7 @@ def make_request(
 
 
 def failed_enforced_checks(response: PlanResponse) -> list[Check]:
-    """The enforced checks of MODEL.md §5 that a plan fails."""
+    """The enforced checks of docs/model.md §5 that a plan fails."""
     return [c for c in response.checks if c.enforced and not c.passed]
 
 
@@ -158,7 +158,7 @@ def node_limits_mps(request: PlanRequest, positions_m: Sequence[float]) -> np.nd
 
 
 def height_gain_m(request: PlanRequest) -> float:
-    """ΔH from the request's gradient and curve profile (curves as 600/R ‰, MODEL.md §2)."""
+    """ΔH from the request's gradient and curve profile (curves as 600/R ‰, docs/model.md §2)."""
     line = request.line
     edges = sorted(
         {

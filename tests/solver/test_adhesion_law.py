@@ -1,4 +1,4 @@
-"""The true adhesion law μ = ψ(v)·γ(vs) and its convex surrogates (MODEL.md §3–4)."""
+"""The true adhesion law μ = ψ(v)·γ(vs) and its convex surrogates (docs/model.md §3–4)."""
 
 from __future__ import annotations
 

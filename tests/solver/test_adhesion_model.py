@@ -1,4 +1,4 @@
-"""The adhesion-aware model (wheelset, creep, McCormick envelope; MODEL.md §3) on real solves.
+"""The adhesion-aware model (wheelset, creep, McCormick envelope; docs/model.md §3) on real solves.
 
 Limits are recomputed here from the true law (`solver.adhesion`) at the plan's own speeds, so the
 tests hold the plan to the physics rather than to the solver's report of itself.

@@ -1,4 +1,4 @@
-"""The conventional model (motor force = rail force, MODEL.md §2) on real solves.
+"""The conventional model (motor force = rail force, docs/model.md §2) on real solves.
 
 Every figure is recomputed here from the response's own profiles and the request, so a wrong
 constraint, sign or mass in the model shows up as a physics violation, not as a status code.

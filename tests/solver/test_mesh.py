@@ -1,4 +1,4 @@
-"""Space discretisation (MODEL.md §1): change points, node limits, resolution, curves."""
+"""Space discretisation (docs/model.md §1): change points, node limits, resolution, curves."""
 
 from __future__ import annotations
 

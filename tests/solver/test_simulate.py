@@ -1,4 +1,4 @@
-"""Closed-loop simulation (MODEL.md §6): energy balance, tracking, slip, anti-slip controller."""
+"""Closed-loop simulation (docs/model.md §6): energy balance, tracking, slip, anti-slip."""
 
 from __future__ import annotations
 

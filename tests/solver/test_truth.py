@@ -1,4 +1,4 @@
-"""The convex adhesion plan against the non-convex model solved with IPOPT (MODEL.md §3, §5).
+"""The convex adhesion plan against the non-convex model solved with IPOPT (docs/model.md §3, §5).
 
 A 9 km stop-to-stop run of the CRH380AL: 160 → 250 → 160 km/h, an 8 ‰ climb and a 6 ‰ descent,
 wet rail over the acceleration (where the wet limit is just below the traction curve).
