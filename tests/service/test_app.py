@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -17,6 +17,7 @@ from schemas.plan import PlanRequest
 from service.app import Runtime, create_app, get_runtime
 from service.problems import PROBLEM_MEDIA_TYPE
 from service.settings import Settings, get_settings
+from tests.service.conftest import runtime_of
 
 OPENAPI_FILE = Path(__file__).resolve().parents[2] / "openapi" / "openapi.json"
 PROBLEMS = "https://eetc.example/problems/"
@@ -36,30 +37,6 @@ def app(tmp_path_factory: pytest.TempPathFactory) -> FastAPI:
     settings = _settings(tmp_path_factory.mktemp("store"), max_concurrent_solves=2)
     app.dependency_overrides[get_settings] = lambda: settings
     return app
-
-
-@pytest.fixture(scope="module")
-def client(app: FastAPI) -> Iterator[TestClient]:
-    with TestClient(app, raise_server_exceptions=False) as client:
-        yield client
-
-
-@pytest.fixture
-def route_settings(app: FastAPI) -> Iterator[Callable[..., None]]:
-    """Change the settings the routes see (deadline, API key) for one test."""
-    started = app.dependency_overrides[get_settings]
-
-    def override(**changes: Any) -> None:
-        changed = started().model_copy(update=changes)
-        app.dependency_overrides[get_settings] = lambda: changed
-
-    yield override
-    app.dependency_overrides[get_settings] = started
-
-
-def _runtime(app: FastAPI) -> Runtime:
-    runtime: Runtime = app.state.runtime
-    return runtime
 
 
 def _body(request: PlanRequest) -> dict[str, Any]:
@@ -118,7 +95,7 @@ def test_health_answers_without_a_solve(client: TestClient, app: FastAPI) -> Non
     response = client.get("/health")
     assert response.status_code == 200
     assert response.json()["status"] == "ok"
-    assert _runtime(app).pool.slots.in_flight == 0
+    assert runtime_of(app).pool.slots.in_flight == 0
 
 
 def test_ready_once_the_bound_caches_are_warm(client: TestClient) -> None:
@@ -183,7 +160,7 @@ def test_plan_is_checked_and_within_the_limits(
     _assert_physics(dry_plan)
     assert dry_plan["running_time_s"] == pytest.approx(dry_request.timetable.running_time_s, abs=1)
     assert dry_plan["profile"]["nodes"]["time_s"][0] == 0
-    assert _runtime(app).store.get(dry_plan["plan_id"]) is not None
+    assert runtime_of(app).store.get(dry_plan["plan_id"]) is not None
 
 
 def test_plan_carries_server_timing(client: TestClient, dry_request: PlanRequest) -> None:
@@ -257,7 +234,7 @@ def test_body_above_the_limit_is_413(client: TestClient, streamed: bool) -> None
 def test_full_solve_slots_answer_503_with_retry_after(
     client: TestClient, app: FastAPI, dry_request: PlanRequest
 ) -> None:
-    slots = _runtime(app).pool.slots
+    slots = runtime_of(app).pool.slots
     held = 0
     while slots.try_acquire():
         held += 1
@@ -289,7 +266,7 @@ def test_request_deadline_answers_504(
     long_solve = _body(request_factory(segment_length_m=10))
     _assert_problem(client.post("/plan", json=long_solve), 504, "deadline")
     # The solver's time limit is capped at the time left, so the slot frees soon after.
-    slots = _runtime(app).pool.slots
+    slots = runtime_of(app).pool.slots
     deadline = time.monotonic() + 30
     while slots.in_flight and time.monotonic() < deadline:
         time.sleep(0.05)
@@ -347,7 +324,7 @@ def test_replan_on_a_new_wet_stretch_keeps_within_adhesion(
     assert plan["status"] == "optimal"
     assert plan["replanned_from"] == dry_plan["plan_id"]
     assert plan["plan_id"] != dry_plan["plan_id"]
-    assert _runtime(app).store.get(plan["plan_id"]) is not None
+    assert runtime_of(app).store.get(plan["plan_id"]) is not None
 
     nodes, segs = plan["profile"]["nodes"], plan["profile"]["segments"]
     assert nodes["position_m"][0] == pytest.approx(state["position_m"])

@@ -21,6 +21,7 @@ from service.settings import TEST_PROFILE, Settings, get_settings
 from service.store import PlanRecord
 from solver.errors import NumericalSolverError
 from solver.planner import PlanOutcome
+from tests.service.conftest import runtime_of
 
 PROBLEMS = "https://eetc.example/problems/"
 KEY = "k3y-for-tests"
@@ -36,30 +37,6 @@ def app(tmp_path_factory: pytest.TempPathFactory) -> FastAPI:
     )
     app.dependency_overrides[get_settings] = lambda: settings
     return app
-
-
-@pytest.fixture(scope="module")
-def client(app: FastAPI) -> Iterator[TestClient]:
-    with TestClient(app, raise_server_exceptions=False) as client:
-        yield client
-
-
-@pytest.fixture
-def route_settings(app: FastAPI) -> Iterator[Callable[..., None]]:
-    """Change the settings the routes see for one test."""
-    started = app.dependency_overrides[get_settings]
-
-    def override(**changes: Any) -> None:
-        changed = started().model_copy(update=changes)
-        app.dependency_overrides[get_settings] = lambda: changed
-
-    yield override
-    app.dependency_overrides[get_settings] = started
-
-
-def _runtime(app: FastAPI) -> Runtime:
-    runtime: Runtime = app.state.runtime
-    return runtime
 
 
 def _problem(response: Any, status: int, slug: str) -> dict[str, Any]:
@@ -222,7 +199,7 @@ def test_rejected_requests_are_logged_too(
 
 
 def _no_plan_answered(client: TestClient, app: FastAPI, status: int, slug: str) -> dict[str, Any]:
-    store = _runtime(app).store
+    store = runtime_of(app).store
     before = store.count()
     problem = _problem(client.post("/plan", json=BODY), status, slug)
     assert "plan_id" not in problem
@@ -287,7 +264,7 @@ def test_deadline_covers_the_whole_job(
     started = time.perf_counter()
     _no_plan_answered(client, app, 504, "deadline")
     assert time.perf_counter() - started < 0.9
-    slots = _runtime(app).pool.slots
+    slots = runtime_of(app).pool.slots
     deadline = time.monotonic() + 10
     while slots.in_flight and time.monotonic() < deadline:
         time.sleep(0.05)
@@ -306,7 +283,7 @@ def test_segment_cap_of_the_settings(
 def test_stored_plan_no_longer_valid_is_422(client: TestClient, app: FastAPI) -> None:
     old = {**BODY, "timetable": {**BODY["timetable"], "running_time_s": 86_000.0}}
     record = PlanRecord("old-plan", json.dumps(old), "{}", "{}", created_at=0.0)
-    _runtime(app).store.put(record)
+    runtime_of(app).store.put(record)
     state = {"position_m": 5_000.0, "speed_mps": 30.0, "elapsed_s": 100.0}
     body = {"plan_id": "old-plan", "state": state, "rail_conditions": []}
     problem = _problem(client.post("/replan", json=body), 422, "validation")

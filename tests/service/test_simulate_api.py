@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -15,11 +15,12 @@ from fastapi.testclient import TestClient
 import solver.simulate
 from schemas.plan import PlanRequest, PlanResponse
 from schemas.simulate import SimulateResponse
-from service.app import Runtime, create_app
+from service.app import create_app
 from service.cli import EXAMPLES_DIR, main
 from service.problems import PROBLEM_MEDIA_TYPE
 from service.settings import Settings, get_settings
 from solver.adhesion import creep_curve
+from tests.service.conftest import runtime_of
 
 SHORT_LINE = EXAMPLES_DIR / "short_line.json"
 PROBLEMS = "https://eetc.example/problems/"
@@ -43,30 +44,6 @@ def app(tmp_path_factory: pytest.TempPathFactory) -> FastAPI:
     settings = Settings(plan_store_path=str(store), max_concurrent_solves=2)
     app.dependency_overrides[get_settings] = lambda: settings
     return app
-
-
-@pytest.fixture(scope="module")
-def client(app: FastAPI) -> Iterator[TestClient]:
-    with TestClient(app, raise_server_exceptions=False) as client:
-        yield client
-
-
-@pytest.fixture
-def route_settings(app: FastAPI) -> Iterator[Callable[..., None]]:
-    """Change the settings the routes see for one test."""
-    started = app.dependency_overrides[get_settings]
-
-    def override(**changes: Any) -> None:
-        changed = started().model_copy(update=changes)
-        app.dependency_overrides[get_settings] = lambda: changed
-
-    yield override
-    app.dependency_overrides[get_settings] = started
-
-
-def _runtime(app: FastAPI) -> Runtime:
-    runtime: Runtime = app.state.runtime
-    return runtime
 
 
 @pytest.fixture(scope="module")
@@ -143,7 +120,7 @@ def test_inline_plan_is_planned_stored_and_simulated(client: TestClient, app: Fa
     request = _short_line()
     run = _simulate(client, {"plan_request": request})
     assert run.plan_id is not None
-    record = _runtime(app).store.get(run.plan_id)
+    record = runtime_of(app).store.get(run.plan_id)
     assert record is not None
     plan = PlanResponse.model_validate_json(record.response_json)
     assert PlanRequest.model_validate_json(record.request_json) == PlanRequest.model_validate(
@@ -252,11 +229,11 @@ def test_too_many_samples_is_422_before_any_solve(client: TestClient, app: FastA
         "plan_request": _short_line(timetable={"running_time_s": 7_000.0}),
         "sample_s": 0.1,
     }
-    before = _runtime(app).store.count()
+    before = runtime_of(app).store.count()
     problem = _assert_problem(client.post("/simulate", json=body), 422, "validation")
     assert problem["errors"][0]["field"] == "sample_s"
     assert "sample_s >=" in problem["detail"]
-    assert _runtime(app).store.count() == before
+    assert runtime_of(app).store.count() == before
 
 
 def test_infeasible_inline_plan_gives_the_minimum(client: TestClient) -> None:
@@ -269,7 +246,7 @@ def test_infeasible_inline_plan_gives_the_minimum(client: TestClient) -> None:
 def test_full_solve_slots_answer_503(
     client: TestClient, app: FastAPI, dry_plan: dict[str, Any]
 ) -> None:
-    slots = _runtime(app).pool.slots
+    slots = runtime_of(app).pool.slots
     held = 0
     while slots.try_acquire():
         held += 1
@@ -293,7 +270,7 @@ def test_request_deadline_answers_504_and_frees_the_slot(
     problem = _assert_problem(client.post("/simulate", json=body), 504, "deadline")
     assert "simulation" in problem["detail"]
     # The simulation's time limit is the time left, so the slot frees soon after.
-    slots = _runtime(app).pool.slots
+    slots = runtime_of(app).pool.slots
     deadline = time.monotonic() + 30
     while slots.in_flight and time.monotonic() < deadline:
         time.sleep(0.05)

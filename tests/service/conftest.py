@@ -1,0 +1,38 @@
+"""Fixtures shared by the in-process service tests; each test module defines its own `app`."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from typing import Any
+
+import pytest
+from fastapi import FastAPI
+from fastapi.testclient import TestClient
+
+from service.app import Runtime
+from service.settings import get_settings
+
+
+@pytest.fixture(scope="module")
+def client(app: FastAPI) -> Iterator[TestClient]:
+    with TestClient(app, raise_server_exceptions=False) as client:
+        yield client
+
+
+@pytest.fixture
+def route_settings(app: FastAPI) -> Iterator[Callable[..., None]]:
+    """Change the settings the routes see (deadline, API key, …) for one test."""
+    started = app.dependency_overrides[get_settings]
+
+    def override(**changes: Any) -> None:
+        changed = started().model_copy(update=changes)
+        app.dependency_overrides[get_settings] = lambda: changed
+
+    yield override
+    app.dependency_overrides[get_settings] = started
+
+
+def runtime_of(app: FastAPI) -> Runtime:
+    """The app's running state (store, solver pool)."""
+    runtime: Runtime = app.state.runtime
+    return runtime
