@@ -2,8 +2,10 @@
 
 Usage: python bench/solver_scaling.py [REQUEST.json] [--model adhesion|conventional] [--repeat 5]
 
-Prints the medians over the repetitions (the machine is noisy: read the ratios), the Clarabel
-iterations, total ÷ Clarabel and the growth exponent of the total between successive N.
+Prints the medians over the repetitions (the machine is noisy: read the ratios): the cvxpy
+reference's build + compile of the same program (what the direct assembly replaces), our build,
+Clarabel's setup + solve, the whole plan, the Clarabel iterations of the last solve, total ÷
+Clarabel and the growth exponent of the total between successive N.
 """
 
 from __future__ import annotations
@@ -13,12 +15,15 @@ import statistics
 import time
 from pathlib import Path
 
+import cvxpy as cp
 import numpy as np
 
 from schemas.plan import PlanRequest
 from solver.bounds import BoundsCache
-from solver.models import build_problem
+from solver.mesh import build_mesh
+from solver.models import Boundary, build_problem
 from solver.planner import plan
+from solver.train import TrainModel
 
 DEFAULT_REQUEST = Path(__file__).resolve().parents[1] / "examples" / "line_100km_wet.json"
 SIZES = (250, 500, 1_000, 2_000, 4_000)
@@ -39,17 +44,16 @@ def measure(request: PlanRequest, n: int, repeat: int, cache: BoundsCache) -> di
     return {"n": segs, "build": build, "solve": solve, "total": total, "iters": iters}
 
 
-def python_build_ms(request: PlanRequest, n: int) -> float:
-    """Time to build the cvxpy expressions alone (no compile), conventional model (ms)."""
-    from solver.mesh import build_mesh
-    from solver.models import Boundary
-    from solver.train import TrainModel
+def cvxpy_compile_ms(request: PlanRequest, n: int) -> float:
+    """The cvxpy reference formulation's build + compile (`ignore_dpp`), conventional model (ms).
 
+    What the direct assembly (the "build" column) replaces.
+    """
     train = TrainModel.from_spec(request.train_spec)
     mesh = build_mesh(request.line, request.rail_conditions, train.max_speed_mps, segments=n)
     boundary = Boundary(0.0, 0.0, request.timetable.running_time_s)
     started = time.perf_counter()
-    build_problem(mesh, train, boundary)
+    build_problem(mesh, train, boundary).problem.get_problem_data(cp.CLARABEL, ignore_dpp=True)
     return 1e3 * (time.perf_counter() - started)
 
 
@@ -66,7 +70,7 @@ def main() -> None:
     cache = BoundsCache()
     print(f"{args.model} model, {Path(args.request).name}, median of {args.repeat}")
     print(
-        f"{'N':>6} {'expr ms':>8} {'build+compile ms':>17} {'clarabel ms':>12} "
+        f"{'N':>6} {'cvxpy ms':>9} {'build ms':>9} {'clarabel ms':>12} "
         f"{'total ms':>9} {'iters':>6} {'total/solve':>12} {'growth':>7}"
     )
     previous = None
@@ -77,7 +81,7 @@ def main() -> None:
             ratio = np.log(r["total"] / previous["total"]) / np.log(r["n"] / previous["n"])
             growth = f"{ratio:.2f}"
         print(
-            f"{r['n']:>6.0f} {python_build_ms(request, n):>8.1f} {r['build']:>17.1f} "
+            f"{r['n']:>6.0f} {cvxpy_compile_ms(request, n):>9.1f} {r['build']:>9.1f} "
             f"{r['solve']:>12.1f} {r['total']:>9.1f} {r['iters']:>6.0f} "
             f"{r['total'] / r['solve']:>12.2f} {growth:>7}"
         )
