@@ -17,26 +17,17 @@ import argparse
 import asyncio
 import collections
 import json
-import math
 import os
 import random
-import socket
-import subprocess
-import sys
-import tempfile
 import time
-from collections.abc import Iterator
-from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import httpx
+from live_server import ROOT, live_server, mid_line_state, percentile
 
-ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = ROOT / "examples"
-HOST = "127.0.0.1"
-STARTUP_TIMEOUT_S = 120.0
 HEALTH_HZ = 10.0
 CALIBRATION_ROUNDS = 3
 """Back-to-back rounds over the mix per solver, to measure the sustainable rate."""
@@ -51,20 +42,6 @@ MIX = {
     "replan 100km": 0.15,
 }
 """Share of each kind of solving request."""
-
-
-def percentile(values: list[float], p: float) -> float:
-    """Nearest-rank percentile (NaN when empty)."""
-    if not values:
-        return math.nan
-    ordered = sorted(values)
-    return ordered[max(math.ceil(p / 100 * len(ordered)) - 1, 0)]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind((HOST, 0))
-        return int(s.getsockname()[1])
 
 
 def _children(pid: int) -> list[int]:
@@ -103,63 +80,6 @@ def rss_mib(pid: int) -> tuple[float, int]:
     root = psutil.Process(pid)
     procs = [root, *root.children(recursive=True)]
     return sum(p.memory_info().rss for p in procs) / 2**20, len(procs)
-
-
-@contextmanager
-def server(workers: int, solves: int) -> Iterator[tuple[str, int]]:
-    """`eetc serve` on 127.0.0.1 with its own plan store; yields its URL and pid."""
-    port = free_port()
-    with tempfile.TemporaryDirectory() as tmp:
-        env = {
-            **os.environ,
-            "EETC_HOST": HOST,
-            "EETC_PORT": str(port),
-            "EETC_WORKERS": str(workers),
-            "EETC_MAX_CONCURRENT_SOLVES": str(solves),
-            "EETC_PLAN_STORE_PATH": str(Path(tmp) / "plans.sqlite3"),
-            "EETC_ACCESS_LOG": "false",
-        }
-        cmd = [sys.executable, "-c", "from service.server import serve; serve()"]
-        log = (Path(tmp) / "server.log").open("wb")
-        proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=log, stderr=log)
-        url = f"http://{HOST}:{port}"
-        try:
-            wait_ready(url, proc, workers)
-            yield url, proc.pid
-        finally:
-            proc.terminate()
-            try:
-                proc.wait(timeout=60)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(timeout=30)
-
-
-def wait_ready(url: str, proc: subprocess.Popen[bytes], workers: int) -> None:
-    """Until every worker answers /ready (each probe reaches one of them)."""
-    deadline = time.monotonic() + STARTUP_TIMEOUT_S
-    ready = 0
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            raise RuntimeError(f"the server exited with {proc.returncode}")
-        try:
-            ready = ready + 1 if httpx.get(f"{url}/ready", timeout=2).status_code == 200 else 0
-        except httpx.TransportError:
-            ready = 0
-        if ready >= 4 * workers:
-            return
-        time.sleep(0.25)
-    raise RuntimeError(f"{url} was not ready within {STARTUP_TIMEOUT_S:g} s")
-
-
-def mid_line_state(plan: dict[str, Any]) -> dict[str, float]:
-    nodes = plan["profile"]["nodes"]
-    k = len(nodes["position_m"]) // 2
-    return {
-        "position_m": nodes["position_m"][k],
-        "speed_mps": nodes["speed_mps"][k],
-        "elapsed_s": nodes["time_s"][k],
-    }
 
 
 def bodies(url: str) -> dict[str, tuple[str, dict[str, Any]]]:
@@ -314,7 +234,8 @@ def main() -> None:
     if not 1 <= args.seconds <= 3600:
         parser.error("--seconds must be within 1 and 3600")
 
-    with server(args.workers, args.solves) as (url, pid):
+    with live_server(workers=args.workers, solves=args.solves) as live:
+        url, pid = live.url, live.pid
         kinds = bodies(url)
         slots = args.workers * args.solves
         if args.rate:

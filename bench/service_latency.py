@@ -11,21 +11,15 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
-import os
-import socket
-import subprocess
-import sys
-import tempfile
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
-from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import httpx
+from live_server import live_server, mid_line_state, percentile, wait_ready
 
 from schemas.plan import PlanRequest
 from schemas.replan import RunState
@@ -34,66 +28,6 @@ from service.replan import replan
 from solver.planner import plan
 
 DEFAULT_REQUEST = EXAMPLES_DIR / "line_100km_wet.json"
-STARTUP_TIMEOUT_S = 60.0
-
-
-def percentile(values: list[float], p: float) -> float:
-    """Nearest-rank percentile."""
-    ordered = sorted(values)
-    return ordered[max(math.ceil(p / 100 * len(ordered)) - 1, 0)]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-@contextmanager
-def live_server(solves: int) -> Iterator[str]:
-    """A uvicorn subprocess on 127.0.0.1 with its own plan store; yields its base URL."""
-    port = free_port()
-    with tempfile.TemporaryDirectory() as tmp:
-        env = {
-            **os.environ,
-            "EETC_PLAN_STORE_PATH": str(Path(tmp) / "plans.sqlite3"),
-            "EETC_MAX_CONCURRENT_SOLVES": str(solves),
-        }
-        cmd = [sys.executable, "-m", "uvicorn", "service.app:app", "--host", "127.0.0.1"]
-        cmd += ["--port", str(port), "--log-level", "warning"]
-        proc = subprocess.Popen(cmd, env=env)
-        url = f"http://127.0.0.1:{port}"
-        try:
-            wait_ready(url, proc)
-            yield url
-        finally:
-            proc.terminate()
-            proc.wait(timeout=30)
-
-
-def wait_ready(url: str, proc: subprocess.Popen[bytes] | None = None) -> None:
-    deadline = time.monotonic() + STARTUP_TIMEOUT_S
-    while time.monotonic() < deadline:
-        if proc is not None and proc.poll() is not None:
-            raise RuntimeError(f"the server exited with {proc.returncode}")
-        try:
-            if httpx.get(f"{url}/ready", timeout=2).status_code == 200:
-                return
-        except httpx.TransportError:
-            pass
-        time.sleep(0.2)
-    raise RuntimeError(f"{url} was not ready within {STARTUP_TIMEOUT_S:g} s")
-
-
-def mid_line_state(response: dict[str, Any]) -> dict[str, float]:
-    """The planned state at the node nearest mid-line."""
-    nodes = response["profile"]["nodes"]
-    k = len(nodes["position_m"]) // 2
-    return {
-        "position_m": nodes["position_m"][k],
-        "speed_mps": nodes["speed_mps"][k],
-        "elapsed_s": nodes["time_s"][k],
-    }
 
 
 def run_load(
@@ -201,7 +135,8 @@ def main() -> None:
         wait_ready(args.url)
         rows = measure(args.url, body, args.requests)
     else:
-        with live_server(args.solves) as url:
+        with live_server(solves=args.solves) as live:
+            url = live.url
             rows = measure(url, body, args.requests)
 
     name = args.request.name if args.request.is_file() else "inline 10 km request"

@@ -275,25 +275,43 @@ class Solution:
         return np.sqrt(np.maximum((self.b[:-1] + self.b[1:]) / 2, 0.0))
 
 
-def extract(built: Built, status: str) -> Solution:
-    """Read the variables of a solved problem back into SI units."""
-    v = built.vars
-    value = {k: np.asarray(x.value, float) for k, x in v.items()}
-    stats = built.problem.solver_stats
-    fm = value["fm"] * F0
+def solution_from_values(
+    values: dict[str, np.ndarray],
+    *,
+    status: str,
+    objective: float,
+    iterations: int,
+    solve_s: float,
+    compile_s: float,
+) -> Solution:
+    """A `Solution` in SI units from the scaled variable values of either formulation."""
+    fm = values["fm"] * F0
     return Solution(
-        b=value["b"] * V0**2,
-        u=value["u"] * V0,
-        tau=value["tau"] * T0,
+        b=values["b"] * V0**2,
+        u=values["u"] * V0,
+        tau=values["tau"] * T0,
         motor_force_n=fm,
-        adhesion_force_n=value["fel"] * F0 if "fel" in value else fm,
-        mechanical_brake_force_n=value["fmec"] * F0,
-        energy_j=value["e"] * E0,
-        creep_model_mps=value["vs"] if "vs" in value else np.zeros_like(fm),
+        adhesion_force_n=values["fel"] * F0 if "fel" in values else fm,
+        mechanical_brake_force_n=values["fmec"] * F0,
+        energy_j=values["e"] * E0,
+        creep_model_mps=values["vs"] if "vs" in values else np.zeros_like(fm),
+        status=status,
+        objective=objective,
+        iterations=iterations,
+        solve_s=solve_s,
+        compile_s=compile_s,
+        extras={k: values[k] for k in ("omega", "beta_omega") if k in values},
+    )
+
+
+def extract(built: Built, status: str) -> Solution:
+    """Read the variables of a solved cvxpy problem back into SI units."""
+    stats = built.problem.solver_stats
+    return solution_from_values(
+        {k: np.asarray(x.value, float) for k, x in built.vars.items()},
         status=status,
         objective=float(built.problem.value),
         iterations=int(stats.num_iters or 0),
         solve_s=float(stats.solve_time or 0.0),
         compile_s=float(built.problem.compilation_time or 0.0),
-        extras={k: value[k] for k in ("omega", "beta_omega") if k in value},
     )

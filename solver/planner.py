@@ -282,12 +282,12 @@ def _guide(
         except Infeasible:
             if attempt.soft_speed_limits:
                 raise
-    mids = 0.5 * (mesh.nodes_m[:-1] + mesh.nodes_m[1:])
-    cmids = 0.5 * (coarse.nodes_m[:-1] + coarse.nodes_m[1:])
-    rms = sol.rms_speed_mps
-    speed = np.interp(mids, cmids, rms)
-    force = np.interp(mids, cmids, sol.adhesion_force_n)
-    return speed, force
+    guide = StandingPlan(
+        segment_mid_m=0.5 * (coarse.nodes_m[:-1] + coarse.nodes_m[1:]),
+        speed_mps=sol.rms_speed_mps,
+        force_n=sol.adhesion_force_n,
+    )
+    return guide.on(mesh)
 
 
 def _adhesion_solve(

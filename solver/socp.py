@@ -24,6 +24,7 @@ from solver.models import (
     AdhesionSetup,
     Boundary,
     Solution,
+    solution_from_values,
 )
 from solver.train import G, TrainModel
 
@@ -246,22 +247,11 @@ def settings(time_limit_s: float) -> clarabel.DefaultSettings:
 
 def read_solution(problem: DirectProblem, result: ConicResult, status: str) -> Solution:
     """The variables of a solved program in SI units."""
-    x = result.x
-    val = {k: h.value(x) for k, h in problem.handles.items()}
-    fm = val["fm"] * F0
-    return Solution(
-        b=val["b"] * V0**2,
-        u=val["u"] * V0,
-        tau=val["tau"] * T0,
-        motor_force_n=fm,
-        adhesion_force_n=val["fel"] * F0 if "fel" in val else fm,
-        mechanical_brake_force_n=val["fmec"] * F0,
-        energy_j=val["e"] * E0,
-        creep_model_mps=val["vs"] if "vs" in val else np.zeros_like(fm),
+    return solution_from_values(
+        {k: h.value(result.x) for k, h in problem.handles.items()},
         status=status,
         objective=result.objective,
         iterations=result.iterations,
         solve_s=result.solve_s,
         compile_s=0.0,
-        extras={k: val[k] for k in ("omega", "beta_omega") if k in val},
     )

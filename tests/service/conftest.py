@@ -10,7 +10,11 @@ from fastapi import FastAPI
 from fastapi.testclient import TestClient
 
 from service.app import Runtime
+from service.problems import PROBLEM_MEDIA_TYPE
 from service.settings import get_settings
+
+PROBLEMS = "https://eetc.example/problems/"
+"""Prefix of every problem `type` URI."""
 
 
 @pytest.fixture(scope="module")
@@ -36,3 +40,14 @@ def runtime_of(app: FastAPI) -> Runtime:
     """The app's running state (store, solver pool)."""
     runtime: Runtime = app.state.runtime
     return runtime
+
+
+def assert_problem(response: Any, status: int, slug: str) -> dict[str, Any]:
+    """An RFC 9457 problem of the given status and `type` slug, with title and detail."""
+    assert response.status_code == status, response.text
+    assert response.headers["content-type"].startswith(PROBLEM_MEDIA_TYPE)
+    problem = dict(response.json())
+    assert problem["type"] == PROBLEMS + slug
+    assert problem["status"] == status
+    assert problem["title"] and problem["detail"]
+    return problem

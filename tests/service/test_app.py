@@ -17,10 +17,9 @@ from schemas.plan import PlanRequest
 from service.app import Runtime, create_app, get_runtime
 from service.problems import PROBLEM_MEDIA_TYPE
 from service.settings import Settings, get_settings
-from tests.service.conftest import runtime_of
+from tests.service.conftest import assert_problem, runtime_of
 
 OPENAPI_FILE = Path(__file__).resolve().parents[2] / "openapi" / "openapi.json"
-PROBLEMS = "https://eetc.example/problems/"
 STATE_AT_M = 5_000.0
 NEW_WET_SPAN_M = (3_000.0, 8_000.0)
 """The wet stretch a re-plan learns of: it covers the 140 km/h restriction's braking."""
@@ -68,16 +67,6 @@ def _state_at(plan: dict[str, Any], position_m: float, late_s: float = 0.0) -> d
 
 def _wet(start_m: float, end_m: float) -> list[dict[str, Any]]:
     return [{"start_m": start_m, "end_m": end_m, "condition": "wet"}]
-
-
-def _assert_problem(response: Any, status: int, slug: str) -> dict[str, Any]:
-    assert response.status_code == status, response.text
-    assert response.headers["content-type"].startswith(PROBLEM_MEDIA_TYPE)
-    problem = dict(response.json())
-    assert problem["type"] == PROBLEMS + slug
-    assert problem["status"] == status
-    assert problem["title"] and problem["detail"]
-    return problem
 
 
 def _assert_physics(plan: dict[str, Any]) -> None:
@@ -195,14 +184,14 @@ def test_invalid_plan_names_the_field(
 ) -> None:
     body = _body(dry_request)
     change(body)
-    problem = _assert_problem(client.post("/plan", json=body), 422, "validation")
+    problem = assert_problem(client.post("/plan", json=body), 422, "validation")
     assert problem["errors"][0]["field"] == field
     assert problem["detail"].startswith(field)
 
 
 def test_invalid_json_is_a_validation_problem(client: TestClient) -> None:
     response = client.post("/plan", content=b"{", headers={"content-type": "application/json"})
-    problem = _assert_problem(response, 422, "validation")
+    problem = assert_problem(response, 422, "validation")
     assert problem["errors"][0]["field"] == "body"
 
 
@@ -210,7 +199,7 @@ def test_too_short_running_time_gives_the_minimum(
     client: TestClient, request_factory: Callable[..., PlanRequest]
 ) -> None:
     body = _body(request_factory(running_time_s=150))
-    problem = _assert_problem(client.post("/plan", json=body), 422, "infeasible")
+    problem = assert_problem(client.post("/plan", json=body), 422, "infeasible")
     assert problem["infeasible_kind"] == "running_time"
     assert problem["minimum_running_time_s"] > 150
     assert "minimum" in problem["detail"]
@@ -220,7 +209,7 @@ def test_wrong_content_type_is_415(client: TestClient, dry_request: PlanRequest)
     response = client.post(
         "/plan", content=json.dumps(_body(dry_request)), headers={"content-type": "text/plain"}
     )
-    _assert_problem(response, 415, "unsupported-media-type")
+    assert_problem(response, 415, "unsupported-media-type")
 
 
 @pytest.mark.parametrize("streamed", [False, True], ids=["content-length", "streamed"])
@@ -228,7 +217,7 @@ def test_body_above_the_limit_is_413(client: TestClient, streamed: bool) -> None
     chunk = b" " * (1024 * 1024)
     content: Any = iter([chunk] * 3) if streamed else chunk * 3
     response = client.post("/plan", content=content, headers={"content-type": "application/json"})
-    _assert_problem(response, 413, "body-too-large")
+    assert_problem(response, 413, "body-too-large")
 
 
 def test_full_solve_slots_answer_503_with_retry_after(
@@ -243,7 +232,7 @@ def test_full_solve_slots_answer_503_with_retry_after(
     finally:
         for _ in range(held):
             slots.release()
-    _assert_problem(response, 503, "overloaded")
+    assert_problem(response, 503, "overloaded")
     assert int(response.headers["retry-after"]) >= 1
 
 
@@ -251,8 +240,8 @@ def test_no_solve_slots_at_all(tmp_path: Path, dry_request: PlanRequest) -> None
     app = create_app()
     app.dependency_overrides[get_settings] = lambda: _settings(tmp_path, max_concurrent_solves=0)
     with TestClient(app, raise_server_exceptions=False) as client:
-        _assert_problem(client.post("/plan", json=_body(dry_request)), 503, "overloaded")
-        _assert_problem(client.get("/ready"), 503, "not-ready")
+        assert_problem(client.post("/plan", json=_body(dry_request)), 503, "overloaded")
+        assert_problem(client.get("/ready"), 503, "not-ready")
         assert client.get("/health").status_code == 200
 
 
@@ -264,7 +253,7 @@ def test_request_deadline_answers_504(
 ) -> None:
     route_settings(request_deadline_s=0.1)
     long_solve = _body(request_factory(segment_length_m=10))
-    _assert_problem(client.post("/plan", json=long_solve), 504, "deadline")
+    assert_problem(client.post("/plan", json=long_solve), 504, "deadline")
     # The solver's time limit is capped at the time left, so the slot frees soon after.
     slots = runtime_of(app).pool.slots
     deadline = time.monotonic() + 30
@@ -277,17 +266,17 @@ def test_api_key_when_configured(
     client: TestClient, dry_request: PlanRequest, route_settings: Callable[..., None]
 ) -> None:
     route_settings(api_key="s3cret")
-    _assert_problem(client.post("/plan", json=_body(dry_request)), 401, "unauthorized")
+    assert_problem(client.post("/plan", json=_body(dry_request)), 401, "unauthorized")
     wrong = client.post("/plan", json=_body(dry_request), headers={"X-API-Key": "guess"})
-    _assert_problem(wrong, 401, "unauthorized")
+    assert_problem(wrong, 401, "unauthorized")
     right = client.post("/plan", json=_body(dry_request), headers={"X-API-Key": "s3cret"})
     assert right.status_code == 200
     assert client.get("/health").status_code == 200
 
 
 def test_unknown_route_and_method_are_problems(client: TestClient) -> None:
-    _assert_problem(client.get("/nowhere"), 404, "not-found")
-    _assert_problem(client.get("/plan"), 405, "method-not-allowed")
+    assert_problem(client.get("/nowhere"), 404, "not-found")
+    assert_problem(client.get("/plan"), 405, "method-not-allowed")
 
 
 def test_internal_error_hides_the_trace(client: TestClient, app: FastAPI) -> None:
@@ -299,7 +288,7 @@ def test_internal_error_hides_the_trace(client: TestClient, app: FastAPI) -> Non
         response = client.get("/timing")
     finally:
         del app.dependency_overrides[get_runtime]
-    problem = _assert_problem(response, 500, "internal")
+    problem = assert_problem(response, 500, "internal")
     assert "secret" not in response.text
     assert "Traceback" not in problem["detail"]
 
@@ -399,7 +388,7 @@ def test_replan_too_fast_to_brake_gets_the_hardest_braking(
 
 def test_unknown_plan_id_is_404(client: TestClient, dry_plan: dict[str, Any]) -> None:
     body = {"plan_id": "f" * 32, "state": _state_at(dry_plan, STATE_AT_M), "rail_conditions": []}
-    problem = _assert_problem(client.post("/replan", json=body), 404, "not-found")
+    problem = assert_problem(client.post("/replan", json=body), 404, "not-found")
     assert "plan_request" in problem["detail"]
 
 
@@ -431,7 +420,7 @@ def test_invalid_replan_names_the_field(
         body["plan_request"] = _body(dry_request)
         del body["plan_id"]
     change(body)
-    problem = _assert_problem(client.post("/replan", json=body), 422, "validation")
+    problem = assert_problem(client.post("/replan", json=body), 422, "validation")
     assert problem["errors"][0]["field"] == field
     assert problem["detail"].startswith(field)
 
@@ -446,7 +435,7 @@ def test_replan_needs_exactly_one_plan(
     body: dict[str, Any] = {"state": _state_at(dry_plan, STATE_AT_M), "rail_conditions": []}
     plans = {"plan_id": dry_plan["plan_id"], "plan_request": _body(dry_request)}
     body.update({key: plans[key] for key in given})
-    problem = _assert_problem(client.post("/replan", json=body), 422, "validation")
+    problem = assert_problem(client.post("/replan", json=body), 422, "validation")
     assert problem["errors"][0]["field"] == "plan_id"
     assert "exactly one" in problem["detail"]
 

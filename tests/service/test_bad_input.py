@@ -16,8 +16,8 @@ from service.app import create_app
 from service.examples import SHORT_LINE
 from service.problems import PROBLEM_MEDIA_TYPE
 from service.settings import Settings, get_settings
+from tests.service.conftest import PROBLEMS
 
-PROBLEMS = "https://eetc.example/problems/"
 BASE: dict[str, Any] = json.loads(SHORT_LINE.read_text())
 """10 km, limits from 0 / 1500 / 4000 / 6000 / 8500 m, wet 3000–7000 m, 360 s."""
 LENGTH_M = BASE["line"]["length_m"]

@@ -16,14 +16,12 @@ from service import server, worker
 from service.app import Runtime, create_app, get_runtime
 from service.examples import SHORT_LINE
 from service.logs import JsonFormatter
-from service.problems import PROBLEM_MEDIA_TYPE
 from service.settings import TEST_PROFILE, Settings, get_settings
 from service.store import PlanRecord
 from solver.errors import NumericalSolverError
 from solver.planner import PlanOutcome
-from tests.service.conftest import runtime_of
+from tests.service.conftest import assert_problem, runtime_of
 
-PROBLEMS = "https://eetc.example/problems/"
 KEY = "k3y-for-tests"
 BODY: dict[str, Any] = json.loads(SHORT_LINE.read_text())
 
@@ -37,14 +35,6 @@ def app(tmp_path_factory: pytest.TempPathFactory) -> FastAPI:
     )
     app.dependency_overrides[get_settings] = lambda: settings
     return app
-
-
-def _problem(response: Any, status: int, slug: str) -> dict[str, Any]:
-    assert response.status_code == status, response.text
-    assert response.headers["content-type"].startswith(PROBLEM_MEDIA_TYPE)
-    problem = dict(response.json())
-    assert problem["type"] == PROBLEMS + slug
-    return problem
 
 
 # --- API key ----------------------------------------------------------------------------------
@@ -80,7 +70,7 @@ def test_solving_routes_need_the_key(
 ) -> None:
     route_settings(api_key=KEY)
     response = client.post(path, json={}, headers=headers)
-    problem = _problem(response, 401, "unauthorized")
+    problem = assert_problem(response, 401, "unauthorized")
     assert response.headers["www-authenticate"] == "Bearer"
     assert "Authorization: Bearer" in problem["detail"]
 
@@ -100,7 +90,7 @@ def test_metrics_need_the_key_only_when_configured(
     route_settings(api_key=KEY)
     assert client.get(path).status_code == 200
     route_settings(api_key=KEY, metrics_require_key=True)
-    _problem(client.get(path), 401, "unauthorized")
+    assert_problem(client.get(path), 401, "unauthorized")
     assert client.get(path, headers={"Authorization": f"Bearer {KEY}"}).status_code == 200
 
 
@@ -201,7 +191,7 @@ def test_rejected_requests_are_logged_too(
 def _no_plan_answered(client: TestClient, app: FastAPI, status: int, slug: str) -> dict[str, Any]:
     store = runtime_of(app).store
     before = store.count()
-    problem = _problem(client.post("/plan", json=BODY), status, slug)
+    problem = assert_problem(client.post("/plan", json=BODY), status, slug)
     assert "plan_id" not in problem
     assert store.count() == before
     return problem
@@ -275,7 +265,7 @@ def test_segment_cap_of_the_settings(
     client: TestClient, route_settings: Callable[..., None]
 ) -> None:
     route_settings(max_segments=50)
-    problem = _problem(client.post("/plan", json=BODY), 422, "validation")
+    problem = assert_problem(client.post("/plan", json=BODY), 422, "validation")
     assert problem["errors"][0]["field"] == "options.segment_length_m"
     assert "cap of 50" in problem["detail"]
 
@@ -286,7 +276,7 @@ def test_stored_plan_no_longer_valid_is_422(client: TestClient, app: FastAPI) ->
     runtime_of(app).store.put(record)
     state = {"position_m": 5_000.0, "speed_mps": 30.0, "elapsed_s": 100.0}
     body = {"plan_id": "old-plan", "state": state, "rail_conditions": []}
-    problem = _problem(client.post("/replan", json=body), 422, "validation")
+    problem = assert_problem(client.post("/replan", json=body), 422, "validation")
     assert problem["errors"][0]["field"] == "plan_id"
     assert "timetable" in problem["detail"] and "plan_request" in problem["detail"]
 

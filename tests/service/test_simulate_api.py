@@ -17,13 +17,11 @@ from schemas.plan import PlanRequest, PlanResponse
 from schemas.simulate import SimulateResponse
 from service.app import create_app
 from service.cli import EXAMPLES_DIR, main
-from service.problems import PROBLEM_MEDIA_TYPE
 from service.settings import Settings, get_settings
 from solver.adhesion import creep_curve
-from tests.service.conftest import runtime_of
+from tests.service.conftest import assert_problem, runtime_of
 
 SHORT_LINE = EXAMPLES_DIR / "short_line.json"
-PROBLEMS = "https://eetc.example/problems/"
 STEP_S = 0.01
 ENERGY_TOLERANCE_KWH = 1e-6
 PEAK_CREEP_MPS = creep_curve("dry").peak_creep_mps
@@ -81,16 +79,6 @@ def _assert_series(run: SimulateResponse, length_m: float) -> None:
     assert ser.t_s[0] == 0 and ser.t_s[-1] == pytest.approx(run.arrival_time_s)
     assert ser.position_m[-1] == pytest.approx(length_m)
     assert all(b > a for a, b in zip(ser.t_s, ser.t_s[1:], strict=False))
-
-
-def _assert_problem(response: Any, status: int, slug: str) -> dict[str, Any]:
-    assert response.status_code == status, response.text
-    assert response.headers["content-type"].startswith(PROBLEM_MEDIA_TYPE)
-    problem = dict(response.json())
-    assert problem["type"] == PROBLEMS + slug
-    assert problem["status"] == status
-    assert problem["title"] and problem["detail"]
-    return problem
 
 
 # --- by plan_id and inline -------------------------------------------------------------------
@@ -161,9 +149,7 @@ def test_dry_plan_slips_on_very_low_adhesion_and_anti_slip_limits_it(
 
 
 def test_unknown_plan_id_is_404(client: TestClient) -> None:
-    problem = _assert_problem(
-        client.post("/simulate", json={"plan_id": "f" * 32}), 404, "not-found"
-    )
+    problem = assert_problem(client.post("/simulate", json={"plan_id": "f" * 32}), 404, "not-found")
     assert "plan_request" in problem["detail"]
     assert problem["instance"] == "/simulate"
 
@@ -204,7 +190,7 @@ def test_invalid_simulation_names_the_field(
         {"plan_request": dry_request} if inline else {"plan_id": dry_plan["plan_id"]}
     )
     change(body)
-    problem = _assert_problem(client.post("/simulate", json=body), 422, "validation")
+    problem = assert_problem(client.post("/simulate", json=body), 422, "validation")
     assert problem["errors"][0]["field"].endswith(field)
     assert problem["detail"].startswith(problem["errors"][0]["field"])
 
@@ -218,7 +204,7 @@ def test_simulation_needs_exactly_one_plan(
 ) -> None:
     plans = {"plan_id": dry_plan["plan_id"], "plan_request": dry_request}
     body = {key: plans[key] for key in given}
-    problem = _assert_problem(client.post("/simulate", json=body), 422, "validation")
+    problem = assert_problem(client.post("/simulate", json=body), 422, "validation")
     assert problem["errors"][0]["field"] == "plan_id"
     assert "exactly one" in problem["detail"]
 
@@ -230,7 +216,7 @@ def test_too_many_samples_is_422_before_any_solve(client: TestClient, app: FastA
         "sample_s": 0.1,
     }
     before = runtime_of(app).store.count()
-    problem = _assert_problem(client.post("/simulate", json=body), 422, "validation")
+    problem = assert_problem(client.post("/simulate", json=body), 422, "validation")
     assert problem["errors"][0]["field"] == "sample_s"
     assert "sample_s >=" in problem["detail"]
     assert runtime_of(app).store.count() == before
@@ -238,7 +224,7 @@ def test_too_many_samples_is_422_before_any_solve(client: TestClient, app: FastA
 
 def test_infeasible_inline_plan_gives_the_minimum(client: TestClient) -> None:
     body = {"plan_request": _short_line(timetable={"running_time_s": 150.0})}
-    problem = _assert_problem(client.post("/simulate", json=body), 422, "infeasible")
+    problem = assert_problem(client.post("/simulate", json=body), 422, "infeasible")
     assert problem["infeasible_kind"] == "running_time"
     assert problem["minimum_running_time_s"] > 150
 
@@ -255,7 +241,7 @@ def test_full_solve_slots_answer_503(
     finally:
         for _ in range(held):
             slots.release()
-    _assert_problem(response, 503, "overloaded")
+    assert_problem(response, 503, "overloaded")
     assert int(response.headers["retry-after"]) >= 1
 
 
@@ -267,7 +253,7 @@ def test_request_deadline_answers_504_and_frees_the_slot(
 ) -> None:
     route_settings(request_deadline_s=0.2)
     body = {"plan_id": dry_plan["plan_id"], "step_s": 0.001}  # ≈ 360 000 steps, about 1 s
-    problem = _assert_problem(client.post("/simulate", json=body), 504, "deadline")
+    problem = assert_problem(client.post("/simulate", json=body), 504, "deadline")
     assert "simulation" in problem["detail"]
     # The simulation's time limit is the time left, so the slot frees soon after.
     slots = runtime_of(app).pool.slots
@@ -282,7 +268,7 @@ def test_simulation_time_limit_is_a_solver_failure(
 ) -> None:
     route_settings(solver_time_limit_s=0.05)
     body = {"plan_id": dry_plan["plan_id"], "step_s": 0.001}
-    problem = _assert_problem(client.post("/simulate", json=body), 503, "solver-failure")
+    problem = assert_problem(client.post("/simulate", json=body), 503, "solver-failure")
     assert "time limit" in problem["detail"] and "step_s" in problem["detail"]
 
 
