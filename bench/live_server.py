@@ -76,9 +76,14 @@ def wait_ready(url: str, proc: subprocess.Popen[bytes] | None = None, probes: in
 
 @contextmanager
 def live_server(
-    *, workers: int = 1, solves: int | None = None, env: dict[str, str] | None = None
+    *,
+    workers: int = 1,
+    solves: int | None = None,
+    env: dict[str, str] | None = None,
+    root: Path = ROOT,
 ) -> Iterator[LiveServer]:
-    """`eetc serve` with its own plan store and no access log; stopped on exit."""
+    """`eetc serve` of the tree at `root` with its own plan store and no access log; stopped on
+    exit."""
     port = free_port()
     with tempfile.TemporaryDirectory() as tmp:
         full_env = {
@@ -88,13 +93,14 @@ def live_server(
             "EETC_WORKERS": str(workers),
             "EETC_PLAN_STORE_PATH": str(Path(tmp) / "plans.sqlite3"),
             "EETC_ACCESS_LOG": "false",
+            "PYTHONPATH": str(root),
             **({"EETC_MAX_CONCURRENT_SOLVES": str(solves)} if solves is not None else {}),
             **(env or {}),
         }
         log_path = Path(tmp) / "server.log"
         cmd = [sys.executable, "-c", "from service.server import serve; serve()"]
         with log_path.open("wb") as log:
-            proc = subprocess.Popen(cmd, cwd=ROOT, env=full_env, stdout=log, stderr=log)
+            proc = subprocess.Popen(cmd, cwd=root, env=full_env, stdout=log, stderr=log)
             url = f"http://{HOST}:{port}"
             try:
                 wait_ready(url, proc, probes=4 * workers)

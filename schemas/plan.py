@@ -406,6 +406,16 @@ class Leg(WireModel):
     running_time_s: float
 
 
+class CoarseSpan(WireModel):
+    """A stretch meshed coarser than the request's segment length (a graded re-plan): the plan
+    cruises or coasts there, as exact in energy but with fewer profile points."""
+
+    start_m: float
+    end_m: float
+    segments: int
+    longest_segment_m: float
+
+
 class PlanResponse(WireModel):
     """An energy-optimal plan with its profiles, advice and checks."""
 
@@ -434,6 +444,19 @@ class PlanResponse(WireModel):
     warnings: list[str] = []
     predicted_delay_s: float | None = None
     replanned_from: str | None = None
+    time_price_kwh_per_s: float | None = Field(
+        default=None,
+        description="Energy one more second of running time would save (kWh/s): the running "
+        "time's dual, what a receding-horizon re-plan prices the time beyond its horizon at.",
+    )
+    coarse_spans: list[CoarseSpan] = []
+    horizon_end_m: float | None = Field(
+        default=None, description="Where a receding-horizon re-plan ends (m); None: the line end."
+    )
+    horizon_time_left_s: float | None = Field(
+        default=None,
+        description="The running time a horizon re-plan leaves to the track beyond it (s).",
+    )
     timings_ms: Timings
 
 

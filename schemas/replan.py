@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from enum import StrEnum
 from typing import Annotated
 
 from pydantic import Field, model_validator
@@ -18,6 +19,31 @@ MIN_TRACK_AHEAD_M = 50.0
 """Track a re-plan needs ahead of the train (m): closer to the stop the driver only stops."""
 MAX_LATENESS_RUNNING_TIMES = 1.0
 """How many whole running times a state may be late before its clock counts as wrong."""
+MIN_HORIZON_M = 5_000.0
+"""The shortest receding horizon (m): shorter, the time price decides more than the track."""
+
+
+class ReplanMesh(StrEnum):
+    """`graded`: the plan's segment length near the train, before stops, over brakings and
+    around rail-condition changes, up to 2 km between; `uniform`: the plan's segment length
+    throughout."""
+
+    graded = "graded"
+    uniform = "uniform"
+
+
+class ReplanOptions(RequestModel):
+    """How a re-plan meshes the rest of the line, and how far it plans."""
+
+    replan_mesh: Annotated[ReplanMesh, Field(strict=False)] = ReplanMesh.graded
+    horizon_m: Annotated[
+        float | None, Field(ge=MIN_HORIZON_M, le=10_000_000, allow_inf_nan=False)
+    ] = Field(
+        default=None,
+        description="Plan only this far ahead of the train (m), pricing the time beyond at the "
+        "standing plan's energy per second of running time; it reaches past every rail-condition "
+        "change. Omitted: plan to the line end.",
+    )
 
 
 class RunState(RequestModel):
@@ -90,6 +116,7 @@ class ReplanRequest(RequestModel):
     running_time_s: Annotated[float | None, Field(ge=1, le=7 * 86_400, allow_inf_nan=False)] = (
         Field(default=None, description="A new arrival time at the line end (s from departure).")
     )
+    options: ReplanOptions = ReplanOptions()
 
     @model_validator(mode="after")
     def _check_plan(self) -> ReplanRequest:

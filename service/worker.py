@@ -15,7 +15,7 @@ from enum import StrEnum
 
 from schemas.line import RailCondition
 from schemas.plan import PlanRequest, PlanResponse, Timings, WheelsetForm
-from schemas.replan import RunState
+from schemas.replan import ReplanOptions, RunState
 from schemas.train import CRH380AL
 from solver.bounds import DEFAULT_CACHE
 from solver.errors import DataError, NumericalSolverError, ProgramInfeasible, SolverTimeLimitError
@@ -44,6 +44,7 @@ class PlanJob:
     replanned_from: str | None = None
     standing: StandingPlan | None = None
     """The plan a re-plan replaces (its speeds place the adhesion model's tangents)."""
+    replan_options: ReplanOptions | None = None
 
 
 @dataclass(frozen=True)
@@ -136,6 +137,7 @@ def run(job: PlanJob) -> Solved | Failed:
                 replanned_from=job.replanned_from,
                 time_limit_s=job.time_limit_s,
                 standing=job.standing,
+                options=job.replan_options,
             )
     except ProgramInfeasible as exc:
         return Failed(

@@ -120,6 +120,8 @@ class ConicResult:
     objective: float
     iterations: int
     solve_s: float
+    duals: dict[str, np.ndarray]
+    """The multipliers of the named non-negative rows."""
 
 
 class ConicProgram:
@@ -129,6 +131,8 @@ class ConicProgram:
         self.n = 0
         self._zero: list[Affine] = []
         self._nonneg: list[Affine] = []
+        self._named: dict[str, slice] = {}
+        """Named rows of the non-negative block."""
         self._soc: list[tuple[Affine, Affine, Affine]] = []
         self._objective: Affine | None = None
 
@@ -142,8 +146,11 @@ class ConicProgram:
         """expr == 0 (every row)."""
         self._zero.append(expr)
 
-    def le(self, expr: Affine) -> None:
-        """expr <= 0 (every row)."""
+    def le(self, expr: Affine, name: str | None = None) -> None:
+        """expr <= 0 (every row); `name` keeps the rows' multipliers."""
+        if name is not None:
+            at = sum(e.m for e in self._nonneg)
+            self._named[name] = slice(at, at + expr.m)
         self._nonneg.append(-expr)
 
     def soc(self, t: Affine, x: Affine, y: Affine) -> None:
@@ -192,10 +199,13 @@ class ConicProgram:
         sol = solver.solve()
         elapsed = time.perf_counter() - started
         const = self._objective.const[0] if self._objective is not None else 0.0
+        z = np.asarray(sol.z, float)
+        offset = sum(e.m for e in self._zero)
         return ConicResult(
             status=str(sol.status),
             x=np.asarray(sol.x, float),
             objective=float(sol.obj_val) + const,
             iterations=int(sol.iterations),
             solve_s=elapsed,
+            duals={k: z[offset + r.start : offset + r.stop].copy() for k, r in self._named.items()},
         )

@@ -9,12 +9,14 @@ effective limit, one rail mode, and its gradient and tunnel factor are its midpo
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
 
 from schemas.line import Line, RailCondition, RailConditionSpan
 from schemas.plan import segments_per_piece
+from solver.grading import Grading
 from solver.route import Route
 
 MIN_PIECE_M = 1.0
@@ -89,22 +91,26 @@ def build_mesh(
     segment_length_m: float = 100.0,
     segments: int | None = None,
     start_m: float = 0.0,
+    end_m: float | None = None,
     grade_start: bool = False,
     grade_end: bool = False,
     train_length_m: float = 0.0,
     pantographs_m: tuple[float, ...] = (),
     stops_m: tuple[float, ...] = (),
     points_m: tuple[float, ...] = (),
+    grading: Grading | None = None,
 ) -> Mesh:
-    """Mesh `[start_m, line.length_m]` with about `segments` segments (or `segment_length_m` each).
+    """Mesh `[start_m, end_m]` (the line end unless given) with about `segments` segments (or
+    `segment_length_m` each).
 
     `segments`, when given, wins over `segment_length_m`. Every change of the route's profiles
     (`Route.cuts`, which include the change points shifted by the train length) and every stop
     and timing point (`stops_m`, `points_m`) is a node. `grade_start` / `grade_end`, and every
     stop, split the segments next to the standstill at 1/8, 1/4 and 1/2 of their length: near a
-    standstill the speed changes by a large share within one segment.
+    standstill the speed changes by a large share within one segment. `grading`, when given,
+    sizes each piece's segments instead (`solver.grading`: fine in its zones, coarse between).
     """
-    end_m = line.length_m
+    end_m = line.length_m if end_m is None else end_m
     span_m = end_m - start_m
     if span_m <= 0:
         raise ValueError(f"start_m = {start_m:g} m is not before the line end {end_m:g} m")
@@ -114,17 +120,17 @@ def build_mesh(
     must = np.r_[start_m, end_m, route.cuts(), stops_m, points_m]
     cuts = _merge_close(np.unique(np.clip(must, start_m, end_m)), min(MIN_PIECE_M, span_m / 4))
 
-    pieces = np.diff(cuts)
-    counts = np.asarray(segments_per_piece(cuts.tolist(), target))
-    if counts.sum() < 2:
-        counts[np.argmax(pieces)] += 1
-    nodes = np.concatenate(
-        [
+    if grading is not None:
+        inner = [grading.nodes_m(a, b)[:-1] for a, b in itertools.pairwise(cuts)]
+    else:
+        counts = segments_per_piece(cuts.tolist(), target)
+        inner = [
             np.linspace(a, b, k, endpoint=False)
             for a, b, k in zip(cuts[:-1], cuts[1:], counts, strict=True)
         ]
-        + [np.array([end_m])]
-    )
+    nodes = np.concatenate([*inner, np.array([end_m])])
+    if len(nodes) < 3:  # one piece of one segment: a program needs two
+        nodes = np.linspace(start_m, end_m, 3)
     standstill = [nodes[0]] if grade_start else []
     standstill += [nodes[np.argmin(np.abs(nodes - x))] for x in stops_m if start_m < x < end_m]
     standstill += [nodes[-1]] if grade_end else []

@@ -17,8 +17,9 @@ from schemas.plausibility import plausibility_warnings
 from solver.bounds import DEFAULT_CACHE, BoundsCache
 from solver.errors import InfeasibleKind, ProgramInfeasible, SolverTimeLimitError
 from solver.feasibility import check_journey, highest_end_speed_mps, route_of
+from solver.grading import Grading
 from solver.mesh import Mesh, build_mesh
-from solver.problem import AdhesionSetup, Boundary, Halt, ProgramData, Window
+from solver.problem import AdhesionSetup, Boundary, Halt, Horizon, ProgramData, Window
 from solver.response import build_response, setup_windows
 from solver.runstate import RunStart, StandingPlan
 from solver.solution import Solution
@@ -90,6 +91,13 @@ class PlanContext:
     boxes: Boxes = field(default_factory=dict)
     start_s: float = 0.0
     """The program's start in seconds from the journey's departure (windows are given so)."""
+    horizon: Horizon | None = None
+    """A receding horizon: the program ends there instead of at the line end."""
+
+    @property
+    def end_m(self) -> float:
+        """Where the program ends (m): the horizon, or the line end."""
+        return self.horizon.end_m if self.horizon else self.request.line.length_m
 
     @property
     def options(self) -> PlanOptions:
@@ -113,27 +121,43 @@ class PlanContext:
         self.clock.solves += 1
         return sol
 
-    def mesh(self, boundary: Boundary, start_m: float, coarse: bool = False) -> Mesh:
-        """The request's mesh from `start_m`, or the coarse mesh of the guide solve."""
-        o, line, tt = self.options, self.request.line, self.request.timetable
+    def mesh(
+        self,
+        boundary: Boundary,
+        start_m: float,
+        coarse: bool = False,
+        grading: Grading | None = None,
+    ) -> Mesh:
+        """The request's mesh from `start_m` (graded by `grading`, if given), or the coarse mesh
+        of the guide solve."""
+        o, tt = self.options, self.request.timetable
+        end_m = self.end_m
         seg = max(o.segment_length_m, GUIDE_SEGMENT_M) if coarse else o.segment_length_m
         segments = o.segments
-        if o.segments and coarse:
-            segments = max(2, min(o.segments, int((line.length_m - start_m) / GUIDE_SEGMENT_M)))
+        if o.segments:
+            # The request's segment count is for the whole rest of the line.
+            share = (end_m - start_m) / (self.request.line.length_m - start_m)
+            segments = max(2, round(o.segments * share))
+            if coarse:
+                segments = max(2, min(segments, int((end_m - start_m) / GUIDE_SEGMENT_M)))
         spec = self.train.spec
         return build_mesh(
-            line,
+            self.request.line,
             self.request.rail_conditions,
             self.train.max_speed_mps,
             segment_length_m=seg,
             segments=segments,
             start_m=start_m,
+            end_m=end_m,
             grade_start=boundary.start_speed_mps < GRADE_BELOW_MPS,
             grade_end=boundary.end_speed_mps < GRADE_BELOW_MPS,
             train_length_m=spec.length_m,
             pantographs_m=tuple(spec.pantograph_positions_m),
-            stops_m=tuple(s.position_m for s in tt.stops if start_m < s.position_m < line.length_m),
-            points_m=tuple(p.position_m for p in tt.timing_points if p.position_m > start_m),
+            stops_m=tuple(s.position_m for s in tt.stops if start_m < s.position_m < end_m),
+            points_m=tuple(
+                p.position_m for p in tt.timing_points if start_m < p.position_m <= end_m
+            ),
+            grading=None if coarse else grading,
         )
 
     def timetable(
@@ -316,7 +340,8 @@ def _adhesion_solve(
     own speeds the tangents are exact, so any running time it meets is then feasible, and the
     minimum reported to the user is one a plan can achieve. Raises `Infeasible` with no plan.
     """
-    if standing is None or not standing.limits_unchanged(mesh):
+    end_m = float(mesh.nodes_m[-1])
+    if standing is None or not standing.covers(end_m) or not standing.limits_unchanged(mesh):
         # A restriction that arrived since moves the speeds far from the standing plan's: a
         # coarse solve under the new limits places the tangents better than that plan would.
         speed, force, node_speed = _guide(ctx, mesh, boundary)
@@ -564,6 +589,9 @@ def plan(
     minimum_time: bool = False,
     allow_overspeed: bool = False,
     standing: StandingPlan | None = None,
+    grading: Grading | None = None,
+    horizon: Horizon | None = None,
+    horizon_end_speed_mps: float = 0.0,
 ) -> PlanOutcome:
     """Plan the run (or the rest of it from `start`) energy-optimally within the running time.
 
@@ -572,6 +600,9 @@ def plan(
     `allow_overspeed`: a train too fast to brake for a limit ahead gets the hardest braking the
     train allows instead of an error, with a warning (its speed-limit check fails).
     `standing`: the plan a re-plan replaces, whose speeds place the adhesion model's tangents.
+    `grading`: segment lengths by position (a graded re-plan mesh) instead of uniform ones.
+    `horizon`: plan only to its end, at the end speed given in the timetable's place by
+    `horizon_end_speed_mps`, pricing the time instead of holding a running time.
 
     Raises `ProgramInfeasible` (with the minimum running time where one exists),
     `NumericalSolverError`, `SolverTimeLimitError` or `DataError`; never returns an unchecked
@@ -590,10 +621,14 @@ def plan(
         running_time_s=None if minimum_time else t_run,
         start_time_s=start.elapsed_s,
     )
-    ctx.start_s = start.elapsed_s
+    if horizon is not None:
+        boundary = replace(
+            boundary, end_speed_mps=horizon_end_speed_mps, running_time_s=None, horizon=horizon
+        )
+    ctx.start_s, ctx.horizon = start.elapsed_s, horizon
     check_journey(request, ctx.train)
-    mesh = ctx.mesh(boundary, start.position_m)
-    if boundary.end_speed_mps > 0:
+    mesh = ctx.mesh(boundary, start.position_m, grading=grading)
+    if boundary.end_speed_mps > 0 and horizon is None:
         # An end speed beyond the fastest acceleration is said at once, without solves.
         unreachable = _end_speed_reason(ctx, mesh, boundary, -END_SPEED_TOL_MPS)
         if unreachable is not None:

@@ -11,8 +11,23 @@ from solver.train import TrainModel
 
 
 @dataclass(frozen=True)
+class Horizon:
+    """A receding horizon: the program ends at `end_m`, short of the line end, and prices its
+    running time at `price_j_per_s` instead of holding it to a running time."""
+
+    end_m: float
+    price_j_per_s: float
+    """Energy one more second would save beyond the horizon (J/s): the standing plan's dual."""
+    time_left_s: float
+    """The running time left from the program's start to the line end (s)."""
+    beyond_s: float
+    """The standing plan's time from `end_m` to the line end (s)."""
+
+
+@dataclass(frozen=True)
 class Boundary:
-    """Speeds at both ends (m/s) and the running time (s); no time means minimum time."""
+    """Speeds at both ends (m/s) and the running time (s); no time (and no horizon) means
+    minimum time."""
 
     start_speed_mps: float
     end_speed_mps: float
@@ -20,6 +35,7 @@ class Boundary:
     start_time_s: float = 0.0
     soft_speed_limits: bool = False
     """Allow speeds above the limits at a dominant cost (a train too fast to brake in time)."""
+    horizon: Horizon | None = None
 
 
 @dataclass(frozen=True)
@@ -105,4 +121,4 @@ class ProgramData:
     @property
     def minimum_time(self) -> bool:
         """The program minimises the running time instead of the energy."""
-        return self.boundary.running_time_s is None
+        return self.boundary.running_time_s is None and self.boundary.horizon is None

@@ -5,12 +5,22 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
-from schemas.plan import PlanRequest, PlanStatus, StopTime
-from schemas.replan import RunState
+import numpy as np
+
+from schemas.plan import CoarseSpan, PlanRequest, PlanStatus, StopTime
+from schemas.replan import ReplanMesh, ReplanOptions, RunState
 from solver.bounds import DEFAULT_CACHE, BoundsCache
 from solver.errors import InfeasibleKind, ProgramInfeasible
-from solver.planner import PlanOutcome, plan, without_windows
+from solver.feasibility import route_of
+from solver.grading import Grading, braking_zones, limit_braking_zones, replan_grading
+from solver.horizon import horizon_of
+from solver.mesh import Mesh
+from solver.planner import GRADE_BELOW_MPS, PlanOutcome, plan, without_windows
 from solver.runstate import RunStart, StandingPlan
+from solver.train import TrainModel
+
+COARSE_SHARE = 1.5
+"""A segment longer than this many times the request's segment length is reported coarse."""
 
 
 def replan(
@@ -22,6 +32,7 @@ def replan(
     time_limit_s: float,
     cache: BoundsCache = DEFAULT_CACHE,
     standing: StandingPlan | None = None,
+    options: ReplanOptions | None = None,
 ) -> PlanOutcome:
     """Plan from `state` to the line end in the time left (`running_time_s − elapsed_s`), through
     the stops ahead with their dwell and windows; a train standing at a stop departs after its
@@ -31,8 +42,13 @@ def replan(
     window ahead can no longer be met, the answer is the fastest run without the windows,
     `status: delayed`, with `predicted_delay_s` at the line end and per stop. A train too fast
     to brake for a limit ahead gets the hardest braking the train allows and a warning.
+    `options.replan_mesh` graded (the default) meshes finely only where the speed turns
+    (`solver.grading`); the response lists the coarse stretches. `options.horizon_m` plans only
+    that far (`solver.horizon`), the time beyond priced at the reference plan's dual.
     Raises `ProgramInfeasible` when no run from the state exists (a grade it cannot climb).
     """
+    options = options or ReplanOptions()
+    fine_m = fine_segment_m(request, start_m=state.position_m)
     start = RunStart(
         position_m=state.position_m,
         speed_mps=state.speed_mps,
@@ -46,11 +62,39 @@ def replan(
         "plan_id": plan_id,
         "allow_overspeed": True,
         "standing": standing,
+        "grading": None,
     }
+    if options.replan_mesh is ReplanMesh.graded:
+        common["grading"] = graded(request, start.position_m, standing)
+    if remaining_s > 0 and options.horizon_m is not None:
+        try:
+            found = horizon_of(request, start, remaining_s, options, standing, time_limit_s)
+            if found is not None:
+                horizon, end_speed = found
+                outcome = plan(
+                    request,
+                    running_time_s=remaining_s,
+                    horizon=horizon,
+                    horizon_end_speed_mps=end_speed,
+                    **common,
+                )
+                return _with(
+                    outcome,
+                    replanned_from=replanned_from,
+                    coarse_spans=coarse_spans(
+                        outcome.mesh, fine_segment_m(request, start.position_m)
+                    ),
+                )
+        except ProgramInfeasible:
+            pass  # the rest planned whole says how late the train runs, or why it cannot
     if remaining_s > 0:
         try:
             outcome = plan(request, running_time_s=remaining_s, **common)
-            return _with(outcome, replanned_from=replanned_from)
+            return _with(
+                outcome,
+                replanned_from=replanned_from,
+                coarse_spans=coarse_spans(outcome.mesh, fine_m),
+            )
         except ProgramInfeasible as exc:
             if exc.kind not in (InfeasibleKind.running_time, InfeasibleKind.timing_window):
                 raise
@@ -61,6 +105,7 @@ def replan(
     return _with(
         fastest,
         replanned_from=replanned_from,
+        coarse_spans=coarse_spans(fastest.mesh, fine_m),
         status=PlanStatus.delayed,
         predicted_delay_s=delay_s,
         stops=stops,
@@ -82,6 +127,54 @@ def _delayed_stop(stop: StopTime, request: PlanRequest, standing: StandingPlan |
         reference = standing.stop_arrival_s.get(stop.name)
     delay = None if reference is None else max(stop.arrival_s - reference, 0.0)
     return stop.model_copy(update={"predicted_delay_s": delay})
+
+
+def fine_segment_m(request: PlanRequest, start_m: float) -> float:
+    """The request's segment length from `start_m` (m): `segments` over the track, if given."""
+    o = request.options
+    return (request.line.length_m - start_m) / o.segments if o.segments else o.segment_length_m
+
+
+def graded(request: PlanRequest, start_m: float, standing: StandingPlan | None) -> Grading:
+    """The graded mesh of a re-plan from `start_m`: fine over the next kilometres, before and
+    after the stops ahead, around rail-condition changes and over the brakings — the standing
+    plan's where it was made under today's limits, else those the limits ask for."""
+    train = TrainModel.from_spec(request.train_spec)
+    route = route_of(request, train)
+    end_m, fine_m = request.line.length_m, fine_segment_m(request, start_m)
+    probe = np.arange(start_m, end_m, fine_m)
+    limit = route.limit_mps(probe)
+    if standing is not None and standing.limits_unchanged_under(route):
+        braking = braking_zones(standing.segment_mid_m, standing.speed_mps, standing.force_n)
+    else:
+        braking = limit_braking_zones(probe, limit)
+    changes = {x for span in request.rail_conditions for x in (span.start_m, span.end_m)}
+    tt = request.timetable
+    return replan_grading(
+        fine_m,
+        start_m,
+        end_m,
+        stops_m=tuple(s.position_m for s in tt.stops if start_m < s.position_m < end_m),
+        end_stops=tt.end_speed_kmh / 3.6 < GRADE_BELOW_MPS,
+        condition_changes_m=tuple(sorted(x for x in changes if start_m < x < end_m)),
+        braking_m=braking,
+    )
+
+
+def coarse_spans(mesh: Mesh, fine_m: float) -> list[CoarseSpan]:
+    """The runs of segments longer than `COARSE_SHARE` × `fine_m`."""
+    seg = mesh.segment_m
+    coarse = np.r_[0, (seg > COARSE_SHARE * fine_m).astype(int), 0]
+    edges = np.diff(coarse)
+    return [
+        CoarseSpan(
+            start_m=float(mesh.nodes_m[i]),
+            end_m=float(mesh.nodes_m[j]),
+            segments=int(j - i),
+            longest_segment_m=float(seg[i:j].max()),
+        )
+        for i, j in zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1), strict=True)
+    ]
 
 
 def _with(outcome: PlanOutcome, **update: Any) -> PlanOutcome:

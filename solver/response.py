@@ -72,6 +72,7 @@ def build_response(
         halts=halts,
     )
     node_time = np.asarray(profile.nodes.time_s)
+    horizon = data.boundary.horizon
     return PlanResponse(
         plan_id=plan_id or uuid.uuid4().hex,
         status=PlanStatus(sol.status),
@@ -110,6 +111,9 @@ def build_response(
         checks=checks,
         checks_passed=all(c.passed for c in checks if c.enforced),
         warnings=[*request.warnings, *warnings],
+        time_price_kwh_per_s=_time_price_kwh_per_s(data, sol),
+        horizon_end_m=horizon.end_m if horizon else None,
+        horizon_time_left_s=horizon.time_left_s - sol.total_time_s if horizon else None,
         timings_ms=Timings(
             build=1e3 * build_s,
             solve=1e3 * solve_s,
@@ -211,3 +215,11 @@ def setup_windows(setup: AdhesionSetup | None) -> dict[str, list[float]]:
             else {}
         ),
     }
+
+
+def _time_price_kwh_per_s(data: ProgramData, sol: Solution) -> float | None:
+    """The running time's dual (kWh/s), or the price a horizon program was given."""
+    if sol.time_price_j_per_s is not None:
+        return sol.time_price_j_per_s / 3.6e6
+    horizon = data.boundary.horizon
+    return horizon.price_j_per_s / 3.6e6 if horizon else None

@@ -6,8 +6,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from schemas.line import RailCondition
 from schemas.plan import PlanResponse
 from solver.mesh import Mesh
+from solver.route import Route
 
 
 @dataclass(frozen=True)
@@ -34,6 +36,13 @@ class StandingPlan:
     node_m: np.ndarray = field(default_factory=lambda: np.zeros(0))
     node_limit_mps: np.ndarray = field(default_factory=lambda: np.zeros(0))
     """The limits the plan was made under, at its nodes."""
+    node_speed_mps: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    node_time_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    """The plan's speed and time (s from departure) at its nodes."""
+    conditions: tuple[RailCondition, ...] = ()
+    """The rail condition per segment the plan was made under."""
+    time_price_j_per_s: float | None = None
+    """Energy one more second of running time would have saved the plan (J/s)."""
 
     @classmethod
     def from_response(
@@ -55,6 +64,14 @@ class StandingPlan:
             stop_arrival_s={s.name: s.arrival_s for s in response.stops},
             node_m=np.asarray(response.profile.nodes.position_m),
             node_limit_mps=np.asarray(response.profile.nodes.speed_limit_mps),
+            node_speed_mps=np.asarray(response.profile.nodes.speed_mps),
+            node_time_s=np.asarray(response.profile.nodes.time_s),
+            conditions=tuple(seg.rail_condition),
+            time_price_j_per_s=(
+                None
+                if response.time_price_kwh_per_s is None
+                else 3.6e6 * response.time_price_kwh_per_s
+            ),
         )
 
     def limits_unchanged(self, mesh: Mesh) -> bool:
@@ -64,6 +81,18 @@ class StandingPlan:
             return True
         before = np.interp(mesh.nodes_m, self.node_m, self.node_limit_mps)
         return bool(np.all(np.abs(before - mesh.node_limit_mps) < 0.5))
+
+    def limits_unchanged_under(self, route: Route) -> bool:
+        """Whether the plan was made under the limits of `route` at its own nodes."""
+        if not len(self.node_m):
+            return True
+        lim = route.limit_mps(0.5 * (self.node_m[:-1] + self.node_m[1:]))
+        node = np.minimum(np.r_[lim[0], lim], np.r_[lim, lim[-1]])
+        return bool(np.all(np.abs(node - self.node_limit_mps) < 0.5))
+
+    def covers(self, end_m: float) -> bool:
+        """Whether the plan reaches `end_m` (m): a horizon plan ends short of the line end."""
+        return not len(self.node_m) or bool(self.node_m[-1] >= end_m - 1.0)
 
     def on(self, mesh: Mesh) -> tuple[np.ndarray, np.ndarray]:
         """Speed and force at the segments of another mesh of the same line; the speed held

@@ -29,6 +29,9 @@ class Solution:
     extras: dict[str, np.ndarray] = field(default_factory=dict)
     dwell_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
     """Time standing at each intermediate stop of the program (s)."""
+    time_price_j_per_s: float | None = None
+    """The running time's multiplier: energy one more second would save (J/s); None without
+    a running-time row."""
 
     @property
     def total_time_s(self) -> float:
@@ -76,8 +79,11 @@ def solution_from_values(
     iterations: int,
     solve_s: float,
     compile_s: float,
+    duals: dict[str, np.ndarray] | None = None,
 ) -> Solution:
-    """A `Solution` in SI units from the scaled variable values of either backend."""
+    """A `Solution` in SI units from the scaled variable values (and the named rows'
+    multipliers) of either backend."""
+    time_dual = (duals or {}).get("running_time")
     fm = values["fm"] * F0
     return Solution(
         b=values["b"] * V0**2,
@@ -95,4 +101,5 @@ def solution_from_values(
         compile_s=compile_s,
         extras={k: values[k] for k in EXTRAS if k in values},
         dwell_s=values["dwell"] * T0 if "dwell" in values else np.zeros(0),
+        time_price_j_per_s=None if time_dual is None else float(time_dual[0]) * E0 / T0,
     )

@@ -72,6 +72,7 @@ def solve(built: Built, *, time_limit_s: float = DEFAULT_TIME_LIMIT_S) -> Soluti
             iterations=raw.iterations,
             solve_s=raw.solve_s,
             compile_s=raw.compile_s,
+            duals=raw.duals,
         )
     if raw.outcome is Outcome.infeasible:
         raise Infeasible(raw.status)

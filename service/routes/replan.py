@@ -80,5 +80,6 @@ async def replan_run(
             state=body.state,
             replanned_from=body.plan_id,
             standing=standing,
+            replan_options=body.options,
         )
         return plan_answer(await runtime.plan(job))

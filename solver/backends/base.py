@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections import Counter
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from enum import Enum
 
 import numpy as np
@@ -22,8 +22,9 @@ class Outcome(Enum):
 
 @dataclass(frozen=True)
 class RawResult:
-    """The mapped outcome, the solver's own status, the scaled values of the program's handles,
-    the objective, iterations, and the solver's and the compile's wall time (s)."""
+    """The mapped outcome, the solver's own status, the scaled values of the program's handles
+    and the multipliers of its named rows, the objective, iterations, and the solver's and the
+    compile's wall time (s)."""
 
     outcome: Outcome
     status: str
@@ -32,6 +33,7 @@ class RawResult:
     iterations: int
     solve_s: float
     compile_s: float = 0.0
+    duals: dict[str, np.ndarray] = field(default_factory=dict)
 
 
 class TermLedger:

@@ -54,6 +54,7 @@ class CvxpyBackend(TermLedger):
         self.solver = solver
         super().__init__()
         self.constraints: list[cp.Constraint] = []
+        self._named: dict[str, cp.Constraint] = {}
         self._objective: Any = 0.0
 
     def var(self, m: int, name: str) -> cp.Variable:
@@ -71,8 +72,10 @@ class CvxpyBackend(TermLedger):
     def sum(self, x: Any) -> Any:
         return cp.sum(x)
 
-    def le(self, expr: Any) -> None:
+    def le(self, expr: Any, dual: str | None = None) -> None:
         self.constraints.append(expr <= 0)
+        if dual is not None:
+            self._named[dual] = self.constraints[-1]
         self.count(expr.size)
 
     def eq(self, expr: Any) -> None:
@@ -105,17 +108,21 @@ class CvxpyBackend(TermLedger):
         if problem.status == cp.USER_LIMIT:
             timed_out = elapsed >= 0.9 * time_limit_s
             outcome = Outcome.time_limit if timed_out else Outcome.iteration_limit
-        values = {}
+        values, duals = {}, {}
         if outcome in (Outcome.plan, Outcome.plan_inaccurate):
             values = {
                 k: np.asarray(h.value if hasattr(h, "value") else h, float)
                 for k, h in handles.items()
+            }
+            duals = {
+                k: np.atleast_1d(np.asarray(c.dual_value, float)) for k, c in self._named.items()
             }
         stats = problem.solver_stats
         return RawResult(
             outcome=outcome,
             status=str(problem.status),
             values=values,
+            duals=duals,
             objective=float(problem.value) if values else np.nan,
             iterations=int(stats.num_iters or 0) if stats else 0,
             solve_s=float(stats.solve_time or 0.0) if stats else 0.0,

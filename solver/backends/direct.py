@@ -69,8 +69,8 @@ class DirectBackend(TermLedger):
     def sum(self, x: Affine) -> Affine:
         return x.sum()
 
-    def le(self, expr: Affine) -> None:
-        self.program.le(expr)
+    def le(self, expr: Affine, dual: str | None = None) -> None:
+        self.program.le(expr, dual)
         self.count(expr.m)
 
     def eq(self, expr: Affine) -> None:
@@ -96,13 +96,15 @@ class DirectBackend(TermLedger):
                 result = self.program.solve(clarabel_settings(left, refine=True))
             result = replace(result, solve_s=time.perf_counter() - started)
         outcome = CLARABEL_OUTCOMES.get(result.status, Outcome.failed)
-        values = {}
+        values, duals = {}, {}
         if outcome in (Outcome.plan, Outcome.plan_inaccurate):
             values = {k: h.value(result.x) for k, h in handles.items()}
+            duals = result.duals
         return RawResult(
             outcome=outcome,
             status=result.status,
             values=values,
+            duals=duals,
             objective=result.objective,
             iterations=result.iterations,
             solve_s=result.solve_s,

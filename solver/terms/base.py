@@ -44,8 +44,9 @@ class Backend(Protocol):
     def sum(self, x: Expr) -> Expr:
         """The sum of all entries, as one entry."""
 
-    def le(self, expr: Expr) -> None:
-        """expr ≤ 0, every entry."""
+    def le(self, expr: Expr, dual: str | None = None) -> None:
+        """expr ≤ 0, every entry; `dual` names the rows whose multipliers are read back (≥ 0:
+        the objective's decrease per unit the rows are relaxed)."""
 
     def eq(self, expr: Expr) -> None:
         """expr = 0, every entry."""

@@ -6,7 +6,7 @@ import numpy as np
 
 from schemas.plan import Check
 from solver.problem import ProgramData
-from solver.scales import L0, OVERSPEED_WEIGHT, T0, V0
+from solver.scales import E0, L0, OVERSPEED_WEIGHT, T0, V0
 from solver.terms.base import Backend, CheckContext, Handles, Term, check, square_le
 
 
@@ -94,11 +94,13 @@ class RunningTime(Term):
             self._windows(data, x, bk)
         elif data.windows:
             self._windows(data, x, bk)
-        t = data.boundary.running_time_s
-        if t is None:
-            bk.add_objective(total)
+        t, horizon = data.boundary.running_time_s, data.boundary.horizon
+        if t is not None:
+            bk.le(total - t / T0, dual="running_time")
+        elif horizon is not None:
+            bk.add_objective(total * (horizon.price_j_per_s * T0 / E0))
         else:
-            bk.le(total - t / T0)
+            bk.add_objective(total)
 
     @staticmethod
     def _windows(data: ProgramData, x: Handles, bk: Backend) -> None:
@@ -137,7 +139,20 @@ class RunningTime(Term):
         halts = tuple(h.node for h in data.halts)
         times = sol.node_time_s(ctx.mesh.segment_m, halts)
         out = []
-        t = data.boundary.running_time_s
+        t, horizon = data.boundary.running_time_s, data.boundary.horizon
+        if horizon is not None:
+            short = horizon.beyond_s - (horizon.time_left_s - float(times[-1]))
+            out.append(
+                check(
+                    "arrival_time",
+                    short,
+                    max(1e-3 * horizon.beyond_s, WINDOW_TOL_S),
+                    f"receding horizon to {horizon.end_m:.0f} m: it leaves "
+                    f"{horizon.time_left_s - times[-1]:.1f} s to later re-plans for the rest, "
+                    f"which the standing plan runs in {horizon.beyond_s:.1f} s (s short)",
+                    enforced=False,
+                )
+            )
         if t is not None:
             arrival = float(times[-1])
             out.append(

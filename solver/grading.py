@@ -1,0 +1,113 @@
+"""Where a re-plan needs fine segments, and how fast they may grow between (docs/model.md §1).
+
+A re-plan's next kilometres are what the driver follows now, and a plan is only as good as its
+mesh where the speed turns quickly: braking, the approach to a stop, the start from one, a change
+of adhesion. Between, a train cruises or coasts for kilometres on one gradient, where a segment
+of 2 km gives the same energy as twenty of 100 m. The graded mesh is fine (the request's segment
+length) in zones placed from the standing plan and the route, and grows geometrically (×1.15 a
+segment, to 2 km) away from them: a segment at distance d from the nearest zone is
+h0 + 0.15 d long, the size a geometric growth from h0 reaches there.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+NEAR_M = 10_000.0
+"""Fine track ahead of the train (m): what the driver follows until the next re-plan."""
+BEFORE_STOP_M = 8_000.0
+"""Fine track before a stop or the line end (m): braking from speed to a standstill."""
+AFTER_STOP_M = 2_000.0
+"""Fine track after a stop (m): the start, where the speed changes fastest."""
+AROUND_CHANGE_M = 1_000.0
+"""Fine track on both sides of a rail-condition change, a braking or a restriction (m)."""
+GROWTH = 1.15
+"""Length ratio of neighbouring segments outside the fine zones."""
+COARSEST_M = 2_000.0
+"""Longest segment (m)."""
+BRAKING_MPS2 = 0.05
+"""Deceleration (m/s²) of the standing plan with a braking force that marks a braking zone."""
+PLANNING_BRAKE_MPS2 = 0.5
+"""Deceleration (m/s²) that sizes the braking zone before a lower limit without a standing plan."""
+
+
+@dataclass(frozen=True)
+class Grading:
+    """Segment length as a function of position: `fine_m` inside the zones, growing by `GROWTH`
+    per segment with the distance from them, at most `COARSEST_M` (m)."""
+
+    fine_m: float
+    zones_m: np.ndarray
+    """Fine zones as (start, end) rows (m)."""
+
+    def size_m(self, s_m: np.ndarray) -> np.ndarray:
+        """The target segment length at positions `s_m` (m)."""
+        if not len(self.zones_m):
+            return np.full(len(s_m), COARSEST_M)
+        a, b = self.zones_m[:, 0], self.zones_m[:, 1]
+        gap = np.maximum(0.0, np.maximum(a[None, :] - s_m[:, None], s_m[:, None] - b[None, :]))
+        h = self.fine_m + (GROWTH - 1.0) * gap.min(axis=1)
+        return np.minimum(h, max(COARSEST_M, self.fine_m))
+
+    def nodes_m(self, a_m: float, b_m: float) -> np.ndarray:
+        """Nodes of the piece [a, b] (both ends included) equidistributing ∫ ds / h(s)."""
+        s = np.linspace(a_m, b_m, max(2, int(np.ceil((b_m - a_m) / (self.fine_m / 2))) + 1))
+        inv = 1.0 / self.size_m(s)
+        cum = np.r_[0.0, np.cumsum(0.5 * (inv[1:] + inv[:-1]) * np.diff(s))]
+        k = max(1, round(cum[-1]))
+        return np.interp(np.linspace(0.0, cum[-1], k + 1), cum, s)
+
+
+def _spans(mask: np.ndarray, start_m: np.ndarray, end_m: np.ndarray) -> list[tuple[float, float]]:
+    """The runs of True in `mask` as (start, end) of the segments they cover (m)."""
+    edges = np.diff(np.r_[0, mask.astype(int), 0])
+    first, last = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1
+    return [(float(start_m[i]), float(end_m[j])) for i, j in zip(first, last, strict=True)]
+
+
+def braking_zones(
+    mid_m: np.ndarray, speed_mps: np.ndarray, force_n: np.ndarray
+) -> list[tuple[float, float]]:
+    """Where a plan brakes (a braking force and a deceleration above `BRAKING_MPS2`), from its
+    speeds and rail forces per segment midpoint (m, m/s, N)."""
+    if len(mid_m) < 2:
+        return []
+    accel = np.diff(speed_mps**2) / (2 * np.maximum(np.diff(mid_m), 1e-9))
+    braking = (accel < -BRAKING_MPS2) & (np.minimum(force_n[:-1], force_n[1:]) < 0)
+    return _spans(braking, mid_m[:-1], mid_m[1:])
+
+
+def limit_braking_zones(
+    node_m: np.ndarray, node_limit_mps: np.ndarray
+) -> list[tuple[float, float]]:
+    """Before every drop of the limit, the track a brake at `PLANNING_BRAKE_MPS2` needs (m)."""
+    zones = []
+    for j in np.flatnonzero(np.diff(node_limit_mps) < -1e-6):
+        hi, lo = node_limit_mps[j], node_limit_mps[j + 1]
+        zones.append((float(node_m[j] - (hi**2 - lo**2) / (2 * PLANNING_BRAKE_MPS2)), node_m[j]))
+    return zones
+
+
+def replan_grading(
+    fine_m: float,
+    start_m: float,
+    end_m: float,
+    *,
+    stops_m: tuple[float, ...],
+    end_stops: bool,
+    condition_changes_m: tuple[float, ...],
+    braking_m: list[tuple[float, float]],
+) -> Grading:
+    """The fine zones of a re-plan from `start_m` to `end_m`: the next `NEAR_M`, before and after
+    every stop (and before the line end when the train stops there), around every rail-condition
+    change, and over every braking zone with `AROUND_CHANGE_M` on both sides (m)."""
+    zones = [(start_m, start_m + NEAR_M)]
+    zones += [(x - BEFORE_STOP_M, x + AFTER_STOP_M) for x in stops_m]
+    if end_stops:
+        zones.append((end_m - BEFORE_STOP_M, end_m))
+    zones += [(x - AROUND_CHANGE_M, x + AROUND_CHANGE_M) for x in condition_changes_m]
+    zones += [(a - AROUND_CHANGE_M, b + AROUND_CHANGE_M) for a, b in braking_m]
+    clipped = np.clip(np.asarray(zones, float), start_m, end_m)
+    return Grading(fine_m, clipped[clipped[:, 1] > clipped[:, 0]])

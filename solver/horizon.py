@@ -1,0 +1,139 @@
+"""Receding horizon: how far a re-plan plans, and what the time beyond it costs.
+
+A re-plan that plans only the next `horizon_m` prices the time it uses at the energy one more
+second saves beyond it (the running time's dual, λ in J/s): it minimises E_horizon + λ·t_horizon
+and ends at the speed the reference plan has there. Fixing the time at the horizon instead would
+force the whole delay into it. The reference is the standing plan where it still holds (same
+limits, on its time, reaching the line end), else a coarse conventional plan of the remainder.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from schemas.plan import ModelKind, PlanRequest
+from schemas.replan import ReplanOptions
+from solver.feasibility import route_of
+from solver.grading import AFTER_STOP_M, BEFORE_STOP_M
+from solver.planner import GUIDE_SEGMENT_M, plan
+from solver.problem import Horizon
+from solver.runstate import RunStart, StandingPlan
+from solver.train import TrainModel
+
+PAST_CHANGE_M = 5_000.0
+"""How far past the last changed rail a horizon reaches (m): room to settle to the reference."""
+ON_TIME_S = 5.0
+"""A train within this of the standing plan's time at its position (s) is on that plan's time."""
+
+
+def horizon_end_m(
+    request: PlanRequest, start_m: float, horizon_m: float, standing: StandingPlan | None
+) -> float | None:
+    """Where the horizon ends (m), or None when it would reach the approach to the line end.
+
+    It reaches `PAST_CHANGE_M` past the last segment whose rail condition differs from the
+    standing plan's (past every wet or icy span without one), and never ends at the approach to
+    a stop: one in `BEFORE_STOP_M` before it moves the end `AFTER_STOP_M` past the stop."""
+    length_m = request.line.length_m
+    end = start_m + horizon_m
+    changed = _changed_rail_end_m(request, start_m, standing)
+    if changed is not None:
+        end = max(end, changed + PAST_CHANGE_M)
+    for stop in sorted(s.position_m for s in request.timetable.stops if s.position_m > start_m):
+        if stop - BEFORE_STOP_M <= end <= stop + AFTER_STOP_M:
+            end = stop + AFTER_STOP_M
+    if end >= length_m - BEFORE_STOP_M:
+        return None
+    return end
+
+
+def _changed_rail_end_m(
+    request: PlanRequest, start_m: float, standing: StandingPlan | None
+) -> float | None:
+    """The end of the last stretch ahead whose rail differs from the standing plan's (m)."""
+    if standing is None or len(standing.conditions) != len(standing.segment_mid_m):
+        ends = [s.end_m for s in request.rail_conditions if s.end_m > start_m]
+        return max(ends) if ends else None
+    route = route_of(request, TrainModel.from_spec(request.train_spec))
+    now = route.conditions(standing.segment_mid_m)
+    changed = [
+        k
+        for k, (a, b) in enumerate(zip(now, standing.conditions, strict=True))
+        if a != b and standing.segment_mid_m[k] > start_m
+    ]
+    if not changed:
+        return None
+    return float(standing.node_m[changed[-1] + 1]) if len(standing.node_m) else None
+
+
+def reference_plan(
+    request: PlanRequest,
+    start: RunStart,
+    running_time_s: float,
+    standing: StandingPlan | None,
+    time_limit_s: float,
+) -> StandingPlan:
+    """The plan whose time price and speeds a horizon takes: the standing one where the train is
+    on its time under its limits to the line end, else a coarse conventional plan of the rest."""
+    length_m = request.line.length_m
+    if standing is not None and standing.time_price_j_per_s is not None:
+        route = route_of(request, TrainModel.from_spec(request.train_spec))
+        on_time = abs(_at(standing.node_time_s, standing, start.position_m) - start.elapsed_s)
+        arrival = float(standing.node_time_s[-1]) if len(standing.node_time_s) else np.nan
+        if (
+            standing.covers(length_m)
+            and standing.limits_unchanged_under(route)
+            and on_time < ON_TIME_S
+            and abs(arrival - request.timetable.running_time_s) < ON_TIME_S
+        ):
+            return standing
+    options = request.options.model_copy(
+        update={
+            "model": ModelKind.conventional,
+            "segment_length_m": max(request.options.segment_length_m, GUIDE_SEGMENT_M),
+            "segments": None,
+            "node_envelope": False,
+        }
+    )
+    coarse = plan(
+        request.model_copy(update={"options": options}),
+        start=start,
+        running_time_s=running_time_s,
+        time_limit_s=time_limit_s,
+    )
+    return StandingPlan.from_response(coarse.response)
+
+
+def _at(values: np.ndarray, ref: StandingPlan, position_m: float) -> float:
+    return float(np.interp(position_m, ref.node_m, values))
+
+
+def horizon_of(
+    request: PlanRequest,
+    start: RunStart,
+    running_time_s: float,
+    options: ReplanOptions,
+    standing: StandingPlan | None,
+    time_limit_s: float,
+) -> tuple[Horizon, float] | None:
+    """The horizon of a re-plan and the speed it ends at (m/s), or None for no horizon.
+
+    Raises `ProgramInfeasible` when the coarse plan of the rest finds the time too short (the
+    caller then plans the whole rest, which says how late the train will be)."""
+    if options.horizon_m is None:
+        return None
+    end_m = horizon_end_m(request, start.position_m, options.horizon_m, standing)
+    if end_m is None:
+        return None
+    ref = reference_plan(request, start, running_time_s, standing, time_limit_s)
+    assert ref.time_price_j_per_s is not None  # a plan held to a running time has its dual
+    route = route_of(request, TrainModel.from_spec(request.train_spec))
+    speed = min(_at(ref.node_speed_mps, ref, end_m), float(route.limit_mps(np.array([end_m]))[0]))
+    beyond = float(ref.node_time_s[-1]) - _at(ref.node_time_s, ref, end_m)
+    horizon = Horizon(
+        end_m=end_m,
+        price_j_per_s=max(ref.time_price_j_per_s, 0.0),
+        time_left_s=running_time_s,
+        beyond_s=beyond,
+    )
+    return horizon, speed
