@@ -20,7 +20,10 @@ NEAR_M = 10_000.0
 BEFORE_STOP_M = 8_000.0
 """Fine track before a stop or the line end (m): braking from speed to a standstill."""
 AFTER_STOP_M = 2_000.0
-"""Fine track after a stop (m): the start, where the speed changes fastest."""
+"""Fine track after a stop at least (m): the start, where the speed changes fastest. Before and
+after a stop the zone reaches as far as the standing plan slows down to it and accelerates from
+it where there is one, or else as far as an acceleration at `PLANNING_ACCEL_MPS2` takes to the
+limit."""
 AROUND_CHANGE_M = 1_000.0
 """Fine track on both sides of a rail-condition change, a braking or a restriction (m)."""
 GROWTH = 1.15
@@ -29,8 +32,18 @@ COARSEST_M = 2_000.0
 """Longest segment (m)."""
 BRAKING_MPS2 = 0.05
 """Deceleration (m/s²) of the standing plan with a braking force that marks a braking zone."""
+BRAKING_FORCE_SHARE = 0.05
+"""A braking force, as a share of the plan's largest force: less is coasting."""
 PLANNING_BRAKE_MPS2 = 0.5
 """Deceleration (m/s²) that sizes the braking zone before a lower limit without a standing plan."""
+ACCELERATING_MPS2 = 0.02
+"""Acceleration (m/s²) of the standing plan that continues a start from a stop (and
+deceleration that continues the approach to one)."""
+STOP_ZONE_MAX_M = 12_000.0
+"""The farthest a zone reaches from its stop (m): a long coast or a slow climb to speed beyond
+is as exact on coarse segments."""
+PLANNING_ACCEL_MPS2 = 0.3
+"""Mean acceleration (m/s²) that sizes a start from a stop without a standing plan."""
 
 
 @dataclass(frozen=True)
@@ -56,7 +69,7 @@ class Grading:
         s = np.linspace(a_m, b_m, max(2, int(np.ceil((b_m - a_m) / (self.fine_m / 2))) + 1))
         inv = 1.0 / self.size_m(s)
         cum = np.r_[0.0, np.cumsum(0.5 * (inv[1:] + inv[:-1]) * np.diff(s))]
-        k = max(1, round(cum[-1]))
+        k = max(1, round(cum[-1]), int(np.ceil((b_m - a_m) / max(COARSEST_M, self.fine_m))))
         return np.interp(np.linspace(0.0, cum[-1], k + 1), cum, s)
 
 
@@ -70,13 +83,49 @@ def _spans(mask: np.ndarray, start_m: np.ndarray, end_m: np.ndarray) -> list[tup
 def braking_zones(
     mid_m: np.ndarray, speed_mps: np.ndarray, force_n: np.ndarray
 ) -> list[tuple[float, float]]:
-    """Where a plan brakes (a braking force and a deceleration above `BRAKING_MPS2`), from its
-    speeds and rail forces per segment midpoint (m, m/s, N)."""
+    """Where a plan brakes (a braking force of `BRAKING_FORCE_SHARE` of its largest force or
+    more, and a deceleration above `BRAKING_MPS2`), from its speeds and rail forces per segment
+    midpoint (m, m/s, N)."""
     if len(mid_m) < 2:
         return []
     accel = np.diff(speed_mps**2) / (2 * np.maximum(np.diff(mid_m), 1e-9))
-    braking = (accel < -BRAKING_MPS2) & (np.minimum(force_n[:-1], force_n[1:]) < 0)
+    brake_n = -BRAKING_FORCE_SHARE * float(np.max(np.abs(force_n)))
+    braking = (accel < -BRAKING_MPS2) & (np.minimum(force_n[:-1], force_n[1:]) < brake_n)
     return _spans(braking, mid_m[:-1], mid_m[1:])
+
+
+def stop_zones(
+    mid_m: np.ndarray, speed_mps: np.ndarray, stops_m: tuple[float, ...]
+) -> list[tuple[float, float]]:
+    """Around each stop, as far back as a plan slows down to it and as far on as it accelerates
+    from it (beyond `ACCELERATING_MPS2` both), from its speeds per segment midpoint (m, m/s)."""
+    if len(mid_m) < 2:
+        return []
+    accel = np.diff(speed_mps**2) / (2 * np.maximum(np.diff(mid_m), 1e-9))
+    zones = []
+    for x in stops_m:
+        # The first hundreds of metres either side are fine anyway, and the split segments at
+        # the standstill give uneven mean speeds.
+        j = int(np.searchsorted(mid_m, x + AFTER_STOP_M / 2))
+        while j < len(accel) and accel[j] > ACCELERATING_MPS2:
+            j += 1
+        i = int(np.searchsorted(mid_m, x - AFTER_STOP_M / 2)) - 1
+        while i > 0 and accel[i] < -ACCELERATING_MPS2:
+            i -= 1
+        before, after = float(mid_m[max(i, 0)]), float(mid_m[min(j, len(mid_m) - 1)])
+        zones.append((max(before, x - STOP_ZONE_MAX_M), min(after, x + STOP_ZONE_MAX_M)))
+    return zones
+
+
+def planned_departure_zones(
+    stops_m: tuple[float, ...], limit_after_mps: list[float]
+) -> list[tuple[float, float]]:
+    """From each stop, the track an acceleration at `PLANNING_ACCEL_MPS2` needs to reach the
+    limit after it (m), without a standing plan."""
+    return [
+        (x, x + min(v**2 / (2 * PLANNING_ACCEL_MPS2), STOP_ZONE_MAX_M))
+        for x, v in zip(stops_m, limit_after_mps, strict=True)
+    ]
 
 
 def limit_braking_zones(
@@ -99,12 +148,15 @@ def replan_grading(
     end_stops: bool,
     condition_changes_m: tuple[float, ...],
     braking_m: list[tuple[float, float]],
+    around_stops_m: list[tuple[float, float]],
 ) -> Grading:
     """The fine zones of a re-plan from `start_m` to `end_m`: the next `NEAR_M`, before and after
     every stop (and before the line end when the train stops there), around every rail-condition
-    change, and over every braking zone with `AROUND_CHANGE_M` on both sides (m)."""
+    change, and over every braking, approach to and start from a stop with `AROUND_CHANGE_M` on
+    both sides (m)."""
     zones = [(start_m, start_m + NEAR_M)]
     zones += [(x - BEFORE_STOP_M, x + AFTER_STOP_M) for x in stops_m]
+    zones += [(a - AROUND_CHANGE_M, b + AROUND_CHANGE_M) for a, b in around_stops_m]
     if end_stops:
         zones.append((end_m - BEFORE_STOP_M, end_m))
     zones += [(x - AROUND_CHANGE_M, x + AROUND_CHANGE_M) for x in condition_changes_m]

@@ -12,7 +12,14 @@ from schemas.replan import ReplanMesh, ReplanOptions, RunState
 from solver.bounds import DEFAULT_CACHE, BoundsCache
 from solver.errors import InfeasibleKind, ProgramInfeasible
 from solver.feasibility import route_of
-from solver.grading import Grading, braking_zones, limit_braking_zones, replan_grading
+from solver.grading import (
+    Grading,
+    braking_zones,
+    limit_braking_zones,
+    planned_departure_zones,
+    replan_grading,
+    stop_zones,
+)
 from solver.horizon import horizon_of
 from solver.mesh import Mesh
 from solver.planner import GRADE_BELOW_MPS, PlanOutcome, plan, without_windows
@@ -144,20 +151,26 @@ def graded(request: PlanRequest, start_m: float, standing: StandingPlan | None) 
     end_m, fine_m = request.line.length_m, fine_segment_m(request, start_m)
     probe = np.arange(start_m, end_m, fine_m)
     limit = route.limit_mps(probe)
+    tt = request.timetable
+    stops = tuple(s.position_m for s in tt.stops if start_m < s.position_m < end_m)
     if standing is not None and standing.limits_unchanged_under(route):
-        braking = braking_zones(standing.segment_mid_m, standing.speed_mps, standing.force_n)
+        mid, speed = standing.segment_mid_m, standing.speed_mps
+        braking = braking_zones(mid, speed, standing.force_n)
+        ends = (*stops, end_m) if tt.end_speed_kmh / 3.6 < GRADE_BELOW_MPS else stops
+        around_stops = stop_zones(mid, speed, ends)
     else:
         braking = limit_braking_zones(probe, limit)
+        around_stops = planned_departure_zones(stops, list(route.limit_mps(np.array(stops) + 1.0)))
     changes = {x for span in request.rail_conditions for x in (span.start_m, span.end_m)}
-    tt = request.timetable
     return replan_grading(
         fine_m,
         start_m,
         end_m,
-        stops_m=tuple(s.position_m for s in tt.stops if start_m < s.position_m < end_m),
+        stops_m=stops,
         end_stops=tt.end_speed_kmh / 3.6 < GRADE_BELOW_MPS,
         condition_changes_m=tuple(sorted(x for x in changes if start_m < x < end_m)),
         braking_m=braking,
+        around_stops_m=around_stops,
     )
 
 
