@@ -336,6 +336,11 @@ class ModeBounds(WireModel):
     gamma_lower: float
     gamma_upper: float
     from_cache: bool
+    windows_from_cache: bool | None = Field(
+        default=None,
+        description="A refined plan started from the windows earlier refinements learned for "
+        "this train, mode and safety factor (None: a fast plan, no windows).",
+    )
 
 
 class Check(WireModel):
@@ -357,6 +362,11 @@ class AdhesionAccuracy(WireModel):
     err_ave: float
     err_max: float
     solves: int
+    solves_saved: int = Field(
+        default=0,
+        description="Solves the learned windows saved: those of the refinement that learned "
+        "them, less this plan's.",
+    )
 
 
 class Timings(WireModel):

@@ -97,6 +97,18 @@ class ServiceMetrics:
             ["status"],
             registry=self.registry,
         )
+        self.bounds_cache = Counter(
+            "eetc_bounds_cache_lookups",
+            "Plans by what the bounds cache held for them: kind box (every mode's McCormick "
+            "box) or windows (a refined plan's learned windows), result hit or miss.",
+            ["kind", "result"],
+            registry=self.registry,
+        )
+        self.solves_saved = Counter(
+            "eetc_refine_solves_saved",
+            "Solves learned windows saved refined plans.",
+            registry=self.registry,
+        )
         self.in_flight = Gauge(
             "eetc_solves_in_flight",
             "Solves running or queued now.",
@@ -111,6 +123,14 @@ class ServiceMetrics:
         self.solver_outcomes.labels(status=status).inc()
         self.solve_seconds.labels(model=model).observe(total_ms / 1e3)
         self.solve_times.add(total_ms)
+
+    def observe_cache(self, box_hit: bool | None, window_hit: bool | None, saved: int) -> None:
+        """Count what the bounds cache held for a plan (None: nothing asked of it)."""
+        for kind, hit in (("box", box_hit), ("windows", window_hit)):
+            if hit is not None:
+                self.bounds_cache.labels(kind=kind, result="hit" if hit else "miss").inc()
+        if saved:
+            self.solves_saved.inc(saved)
 
     def render(self) -> bytes:
         """The Prometheus text exposition (of every worker, in multiprocess mode)."""

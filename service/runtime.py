@@ -151,6 +151,9 @@ class Runtime:
             self.metrics.solver_outcomes.labels(status=result.kind.value).inc()
             raise failure_problem(result)
         self.metrics.observe_solve(result.model, result.status, result.timings_ms.total)
+        self.metrics.observe_cache(
+            result.bound_cache_hit, result.window_cache_hit, result.solves_saved
+        )
         annotate(
             model=result.model,
             segments=result.segments,

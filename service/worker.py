@@ -61,6 +61,10 @@ class Solved:
     segments: int
     bound_cache_hit: bool | None
     """Every rail mode's bounds came from the cache (None: no bounds, conventional model)."""
+    window_cache_hit: bool | None = None
+    """A refined plan started from learned windows (None: no refinement)."""
+    solves_saved: int = 0
+    """Solves the learned windows saved (see `AdhesionAccuracy.solves_saved`)."""
 
 
 class FailureKind(StrEnum):
@@ -172,4 +176,6 @@ def run(job: PlanJob) -> Solved | Failed:
         windows_json=json.dumps(outcome.windows),
         segments=response.segments,
         bound_cache_hit=all(b.from_cache for b in response.bounds) if response.bounds else None,
+        window_cache_hit=response.bounds[0].windows_from_cache if response.bounds else None,
+        solves_saved=response.adhesion_accuracy.solves_saved if response.adhesion_accuracy else 0,
     )

@@ -1,8 +1,12 @@
-"""Tightened McCormick bounds for μ = ψ·γ from the train and rail mode alone (docs/model.md §3).
+"""Tightened McCormick bounds for μ = ψ·γ per rail mode, and the windows refinement learned
+(docs/model.md §3).
 
 The per-mode box depends only on the train, the rail condition and the safety factor, so it is
-computed once and cached: a plan or re-plan in a cached mode needs no pre-optimisation. The cache
-is deterministic (a restarted service computes the same box) and counts its hits and misses.
+computed once and cached (about 5 µs; deterministic, so a restarted service computes the same).
+What costs solves is the refined windows: each refinement halves the ψ and γ windows around the
+plan until the envelope matches the true law (err_max < 1 %). The widths it ended with depend on
+the mode and the speed, not on the line, so they are kept per (train, condition, k) and speed
+band: a later refined plan, on any line, starts with them and needs one or two solves.
 """
 
 from __future__ import annotations
@@ -10,6 +14,8 @@ from __future__ import annotations
 import hashlib
 import threading
 from dataclasses import dataclass
+
+import numpy as np
 
 from schemas.line import RailCondition
 from schemas.train import TrainSpec
@@ -71,14 +77,123 @@ def train_key(spec: TrainSpec) -> str:
     return hashlib.sha256(spec.model_dump_json().encode()).hexdigest()[:16]
 
 
+SPEED_BAND_MPS = 10.0
+"""Width of the speed bands the learned windows are kept in (m/s)."""
+BANDS = 12
+"""Speed bands 0–10, 10–20, … m/s; the last takes every speed above."""
+
+
+def speed_band(speed_mps: np.ndarray) -> np.ndarray:
+    """The band index of each speed."""
+    return np.clip((np.asarray(speed_mps) // SPEED_BAND_MPS).astype(int), 0, BANDS - 1)
+
+
+@dataclass(frozen=True)
+class LearnedWindows:
+    """Half-widths of the ψ and γ windows a converged refinement used, per speed band, and the
+    solves that refinement took."""
+
+    psi_half: np.ndarray
+    gamma_half: np.ndarray
+    solves: int
+
+    def at(self, speed_mps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The half-widths at each speed."""
+        band = speed_band(speed_mps)
+        return self.psi_half[band], self.gamma_half[band]
+
+    @classmethod
+    def from_segments(
+        cls,
+        speed_mps: np.ndarray,
+        psi_half: np.ndarray,
+        gamma_half: np.ndarray,
+        solves: int,
+        before: LearnedWindows | None = None,
+    ) -> LearnedWindows:
+        """Per band the median of the segments' half-widths; a band without segments keeps what
+        was learned `before`, else takes its nearest band's."""
+        band = speed_band(speed_mps)
+        seen = np.unique(band)
+        psi_b = np.array([np.median(psi_half[band == k]) for k in seen])
+        gamma_b = np.array([np.median(gamma_half[band == k]) for k in seen])
+        every = np.arange(BANDS)
+        nearest = seen[np.abs(every[:, None] - seen[None, :]).argmin(axis=1)]
+        index = np.searchsorted(seen, nearest)
+        psi_all, gamma_all = psi_b[index], gamma_b[index]
+        if before is not None:
+            unseen = ~np.isin(every, seen)
+            psi_all[unseen] = before.psi_half[unseen]
+            gamma_all[unseen] = before.gamma_half[unseen]
+        return cls(psi_all, gamma_all, solves)
+
+
+@dataclass
+class CacheCounts:
+    """Hits and misses of the boxes and the learned windows, and the solves the windows saved."""
+
+    box_hits: int = 0
+    box_misses: int = 0
+    window_hits: int = 0
+    window_misses: int = 0
+    solves_saved: int = 0
+
+
 class BoundsCache:
-    """Thread-safe cache of per-mode boxes keyed by (train, condition, safety factor)."""
+    """Thread-safe cache of per-mode boxes and learned windows keyed by (train, condition,
+    safety factor)."""
 
     def __init__(self) -> None:
         self._boxes: dict[tuple[str, RailCondition, float], ModeBox] = {}
+        self._windows: dict[tuple[str, RailCondition, float], LearnedWindows] = {}
         self._lock = threading.Lock()
-        self.hits = 0
-        self.misses = 0
+        self.counts = CacheCounts()
+
+    @property
+    def hits(self) -> int:
+        return self.counts.box_hits
+
+    @property
+    def misses(self) -> int:
+        return self.counts.box_misses
+
+    def windows(
+        self, train: TrainModel, condition: RailCondition, safety_factor: float
+    ) -> LearnedWindows | None:
+        """The windows learned for a mode, or None (counted as a hit or a miss)."""
+        key = (train_key(train.spec), condition, round(safety_factor, 9))
+        with self._lock:
+            found = self._windows.get(key)
+            if found is None:
+                self.counts.window_misses += 1
+            else:
+                self.counts.window_hits += 1
+            return found
+
+    def learn(
+        self,
+        train: TrainModel,
+        condition: RailCondition,
+        safety_factor: float,
+        speed_mps: np.ndarray,
+        psi_half: np.ndarray,
+        gamma_half: np.ndarray,
+        solves: int,
+    ) -> None:
+        """Keep the half-widths a converged refinement used on a mode's segments (at their
+        speeds); the solves it took stay those of the first, cold refinement."""
+        key = (train_key(train.spec), condition, round(safety_factor, 9))
+        with self._lock:
+            before = self._windows.get(key)
+            cold = before.solves if before is not None else solves
+            self._windows[key] = LearnedWindows.from_segments(
+                speed_mps, psi_half, gamma_half, cold, before
+            )
+
+    def saved(self, solves: int) -> None:
+        """Count solves a warm refinement saved."""
+        with self._lock:
+            self.counts.solves_saved += solves
 
     def get(
         self, train: TrainModel, condition: RailCondition, safety_factor: float
@@ -88,9 +203,9 @@ class BoundsCache:
         with self._lock:
             box = self._boxes.get(key)
             if box is not None:
-                self.hits += 1
+                self.counts.box_hits += 1
                 return box, True
-            self.misses += 1
+            self.counts.box_misses += 1
         box = tightened_bounds(train, condition, safety_factor)
         with self._lock:
             self._boxes[key] = box

@@ -47,9 +47,9 @@ class Affine:
         if o.m != self.m:
             raise ValueError(f"cannot add expressions of {self.m} and {o.m} rows")
         return Affine(
-            np.r_[self.rows, o.rows],
-            np.r_[self.cols, o.cols],
-            np.r_[self.vals, o.vals],
+            np.concatenate((self.rows, o.rows)),
+            np.concatenate((self.cols, o.cols)),
+            np.concatenate((self.vals, o.vals)),
             self.const + o.const,
         )
 

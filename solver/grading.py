@@ -64,13 +64,20 @@ class Grading:
         h = self.fine_m + (GROWTH - 1.0) * gap.min(axis=1)
         return np.minimum(h, max(COARSEST_M, self.fine_m))
 
-    def nodes_m(self, a_m: float, b_m: float) -> np.ndarray:
-        """Nodes of the piece [a, b] (both ends included) equidistributing ∫ ds / h(s)."""
-        s = np.linspace(a_m, b_m, max(2, int(np.ceil((b_m - a_m) / (self.fine_m / 2))) + 1))
+    def nodes_m(self, cuts_m: np.ndarray) -> np.ndarray:
+        """Nodes between and at the `cuts_m` (sorted, both ends included): each piece gets
+        round(∫ ds / h) segments (at least one, none above `COARSEST_M`), placed where that
+        integral grows evenly."""
+        s = np.unique(np.r_[cuts_m, np.arange(cuts_m[0], cuts_m[-1], self.fine_m / 2)])
         inv = 1.0 / self.size_m(s)
         cum = np.r_[0.0, np.cumsum(0.5 * (inv[1:] + inv[:-1]) * np.diff(s))]
-        k = max(1, round(cum[-1]), int(np.ceil((b_m - a_m) / max(COARSEST_M, self.fine_m))))
-        return np.interp(np.linspace(0.0, cum[-1], k + 1), cum, s)
+        at_cuts = np.interp(cuts_m, s, cum)
+        longest = max(COARSEST_M, self.fine_m)
+        parts = []
+        for a, b, ca, cb in zip(cuts_m[:-1], cuts_m[1:], at_cuts[:-1], at_cuts[1:], strict=True):
+            k = max(1, round(cb - ca), int(np.ceil((b - a) / longest)))
+            parts.append(np.interp(ca + (cb - ca) * np.arange(k) / k, cum, s))
+        return np.concatenate([*parts, cuts_m[-1:]])
 
 
 def _spans(mask: np.ndarray, start_m: np.ndarray, end_m: np.ndarray) -> list[tuple[float, float]]:

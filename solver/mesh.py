@@ -9,7 +9,6 @@ effective limit, one rail mode, and its gradient and tunnel factor are its midpo
 
 from __future__ import annotations
 
-import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -121,14 +120,14 @@ def build_mesh(
     cuts = _merge_close(np.unique(np.clip(must, start_m, end_m)), min(MIN_PIECE_M, span_m / 4))
 
     if grading is not None:
-        inner = [grading.nodes_m(a, b)[:-1] for a, b in itertools.pairwise(cuts)]
+        nodes = grading.nodes_m(cuts)
     else:
         counts = segments_per_piece(cuts.tolist(), target)
         inner = [
             np.linspace(a, b, k, endpoint=False)
             for a, b, k in zip(cuts[:-1], cuts[1:], counts, strict=True)
         ]
-    nodes = np.concatenate([*inner, np.array([end_m])])
+        nodes = np.concatenate([*inner, np.array([end_m])])
     if len(nodes) < 3:  # one piece of one segment: a program needs two
         nodes = np.linspace(start_m, end_m, 3)
     standstill = [nodes[0]] if grade_start else []

@@ -12,9 +12,11 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from schemas.line import RailCondition
 from schemas.plan import Accuracy, ModelKind, PlanOptions, PlanRequest, PlanResponse
 from schemas.plausibility import plausibility_warnings
-from solver.bounds import DEFAULT_CACHE, BoundsCache
+from solver.adhesion import mode_masks
+from solver.bounds import DEFAULT_CACHE, BoundsCache, LearnedWindows
 from solver.errors import InfeasibleKind, ProgramInfeasible, SolverTimeLimitError
 from solver.feasibility import check_journey, highest_end_speed_mps, route_of
 from solver.grading import Grading
@@ -88,7 +90,10 @@ class PlanContext:
     request: PlanRequest
     train: TrainModel
     clock: Clock
+    cache: BoundsCache = DEFAULT_CACHE
     boxes: Boxes = field(default_factory=dict)
+    learned: dict[RailCondition, LearnedWindows] = field(default_factory=dict)
+    """Windows earlier refinements learned, for every rail mode of a refined plan (else none)."""
     start_s: float = 0.0
     """The program's start in seconds from the journey's departure (windows are given so)."""
     horizon: Horizon | None = None
@@ -224,6 +229,13 @@ class PlanContext:
             share=share,
             speed_cap_mps=np.full(mesh.n, self.train.max_speed_mps) if soft else None,
         )
+
+    def learned_halves(self, mesh: Mesh, speed_mps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The learned ψ and γ half-widths per segment at `speed_mps` (m/s)."""
+        half_psi, half_gamma = np.empty(mesh.n), np.empty(mesh.n)
+        for cond, m in mode_masks(mesh.conditions).items():
+            half_psi[m], half_gamma[m] = self.learned[cond].at(speed_mps[m])
+        return half_psi, half_gamma
 
 
 def _settle(ctx: PlanContext, data: ProgramData, sol: Solution) -> tuple[ProgramData, Solution]:
@@ -376,17 +388,40 @@ def _solve(
         return _settle(ctx, *_first_solve(ctx, data))
     data, sol = _adhesion_solve(ctx, mesh, boundary, standing)
     if ctx.options.accuracy == Accuracy.refined:
-        assert data.adhesion is not None
-        setup, sol = refine(
-            mesh,
-            ctx.train,
-            data.adhesion,
-            sol,
-            solve=lambda trial: ctx.run(replace(data, adhesion=trial)),
-            solves_left=lambda: ctx.clock.solves < REFINE_MAX_SOLVES,
-        )
-        data = replace(data, adhesion=setup)
+        data, sol = _refined(ctx, mesh, data, sol)
     return data, sol
+
+
+def _refined(
+    ctx: PlanContext, mesh: Mesh, data: ProgramData, sol: Solution
+) -> tuple[ProgramData, Solution]:
+    """Refine the windows until the envelope matches the true law, starting from the learned
+    widths where every mode has them, and learn the widths it ends with."""
+    setup = data.adhesion
+    assert setup is not None
+    halves = ctx.learned_halves(mesh, sol.rms_speed_mps) if ctx.learned else None
+    refined = refine(
+        mesh,
+        ctx.train,
+        setup,
+        sol,
+        solve=lambda trial: ctx.run(replace(data, adhesion=trial)),
+        solves_left=lambda: ctx.clock.solves < REFINE_MAX_SOLVES,
+        half_widths=halves,
+    )
+    if refined.converged and refined.setup is not setup:
+        speed = refined.sol.rms_speed_mps
+        for cond, m in mode_masks(mesh.conditions).items():
+            ctx.cache.learn(
+                ctx.train,
+                cond,
+                setup.safety_factor,
+                speed[m],
+                refined.half_psi[m],
+                refined.half_gamma[m],
+                ctx.clock.solves,
+            )
+    return replace(data, adhesion=refined.setup), refined.sol
 
 
 def _minimum_time_s(ctx: PlanContext, mesh: Mesh, boundary: Boundary) -> float:
@@ -611,7 +646,10 @@ def plan(
     started = time.perf_counter()
     start = start or RunStart()
     ctx = PlanContext(
-        request, TrainModel.from_spec(request.train_spec), Clock.starting(time_limit_s, started)
+        request,
+        TrainModel.from_spec(request.train_spec),
+        Clock.starting(time_limit_s, started),
+        cache=cache,
     )
     t_run = request.timetable.running_time_s if running_time_s is None else running_time_s
     tt = request.timetable
@@ -636,6 +674,11 @@ def plan(
     if ctx.adhesion:
         k = ctx.options.safety_factor
         ctx.boxes = {c.value: cache.get(ctx.train, c, k) for c in mesh.modes}
+        if ctx.options.accuracy == Accuracy.refined:
+            learned = {c: cache.windows(ctx.train, c, k) for c in mesh.modes}
+            ctx.learned = {c: w for c, w in learned.items() if w is not None}
+            if len(ctx.learned) < len(learned):
+                ctx.learned = {}
     warnings = plausibility_warnings(request)
     if ctx.train.spec.length_m == 0:
         warnings.append(
@@ -660,10 +703,16 @@ def plan(
             "cannot brake in time to be under it there: the plan brakes to the limit as soon "
             "as the train can"
         )
+    saved = 0
+    if ctx.learned:
+        saved = max(max(w.solves for w in ctx.learned.values()) - ctx.clock.solves, 0)
+        cache.saved(saved)
     response = build_response(
         data,
         sol,
         request=request,
+        windows_from_cache=bool(ctx.learned) if ctx.options.accuracy == Accuracy.refined else None,
+        solves_saved=saved,
         check_mesh=mesh,
         boxes=ctx.boxes,
         plan_id=plan_id,

@@ -50,8 +50,11 @@ def build_response(
     build_s: float,
     solve_s: float,
     started: float,
+    windows_from_cache: bool | None = None,
+    solves_saved: int = 0,
 ) -> PlanResponse:
-    """The answer for a solved program; `check_mesh` carries the limits the plan is held to."""
+    """The answer for a solved program; `check_mesh` carries the limits the plan is held to.
+    `windows_from_cache`: whether a refined plan started from learned windows (None: fast)."""
     o = request.options
     setup = data.adhesion
     loss = creep_loss_j(data.mesh, setup, sol)
@@ -100,11 +103,14 @@ def build_response(
                 gamma_lower=box.gamma_lower,
                 gamma_upper=box.gamma_upper,
                 from_cache=hit,
+                windows_from_cache=windows_from_cache,
             )
             for box, hit in boxes.values()
         ],
         adhesion_accuracy=(
-            AdhesionAccuracy(err_ave=err[0], err_max=err[1], solves=solves)
+            AdhesionAccuracy(
+                err_ave=err[0], err_max=err[1], solves=solves, solves_saved=solves_saved
+            )
             if err is not None
             else None
         ),

@@ -5,6 +5,7 @@ own speeds and forces."""
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -127,6 +128,32 @@ def mccormick_error(
     return float(err.mean()), float(err.max())
 
 
+def touched(outer: AdhesionSetup, inner: AdhesionSetup, sol: Solution) -> np.ndarray:
+    """Segments whose plan sits on an edge of the `inner` windows that lies inside `outer`: a
+    window there may cut off the optimum."""
+    eps = 1e-6
+    psi_sol = inner.psi_q0 + inner.psi_q1 * (sol.b[:-1] + sol.b[1:]) / 2
+    gam_sol = inner.creep_slope * sol.creep_model_mps
+    return (
+        ((psi_sol <= inner.psi_lower + eps) & (inner.psi_lower > outer.psi_lower + eps))
+        | ((psi_sol >= inner.psi_upper - eps) & (inner.psi_upper < outer.psi_upper - eps))
+        | ((gam_sol <= inner.gamma_lower + eps) & (inner.gamma_lower > outer.gamma_lower + eps))
+        | ((gam_sol >= inner.gamma_upper - eps) & (inner.gamma_upper < outer.gamma_upper - eps))
+    )
+
+
+@dataclass(frozen=True)
+class Refined:
+    """A refinement's last setup and plan, the window half-widths it used (per segment) and
+    whether it reached `REFINE_TARGET_ERR`."""
+
+    setup: AdhesionSetup
+    sol: Solution
+    half_psi: np.ndarray
+    half_gamma: np.ndarray
+    converged: bool
+
+
 def refine(
     mesh: Mesh,
     train: TrainModel,
@@ -134,43 +161,52 @@ def refine(
     sol: Solution,
     solve: Callable[[AdhesionSetup], Solution],
     solves_left: Callable[[], bool],
-) -> tuple[AdhesionSetup, Solution]:
+    half_widths: tuple[np.ndarray, np.ndarray] | None = None,
+) -> Refined:
     """Per-segment creep secants and shrinking ψ/γ windows until err_max < 1 % (§3.5).
 
     `solve` solves the program with a trial setup; a window edge that binds inside the valid box
-    may cut off the optimum, so a touched window widens, the others shrink ×0.5.
+    may cut off the optimum, so a touched window widens, the others shrink ×0.5. The windows
+    start at `half_widths` (learned ones), else at ±0.05 in ψ and an eighth of the γ box.
     """
     k = setup.safety_factor
-    wg = train.powered_mass_kg * G
-    half_psi = np.full(mesh.n, 0.05)
-    half_gamma = 0.125 * (setup.gamma_upper - setup.gamma_lower)
-    while solves_left():
+    if half_widths is None:
+        half_psi = np.full(mesh.n, 0.05)
+        half_gamma = 0.125 * (setup.gamma_upper - setup.gamma_lower)
+    else:
+        half_psi, half_gamma = (np.array(h, float) for h in half_widths)
+    used_psi, used_gamma = half_psi.copy(), half_gamma.copy()
+    converged = False
+    while True:
         _, err_max = mccormick_error(mesh, train, setup, sol)
         if err_max < REFINE_TARGET_ERR:
+            converged = True
+            break
+        if not solves_left():
             break
         v = sol.rms_speed_mps
         q0, q1 = psi_tangent_in_b(v)
-        psi_now = q0 + q1 * v**2
-        mu = sol.adhesion_force_n / (k * wg)
+        psi_now, gamma_now = q0 + q1 * v**2, sol.adhesion_force_n / (k * train.powered_mass_kg * G)
+        gamma_now = gamma_now / np.maximum(psi_now, 1e-9)
         slope = setup.creep_slope.copy()
-        gamma_now = mu / np.maximum(psi_now, 1e-9)
         for cond, m in mode_masks(mesh.conditions).items():
             curve = creep_curve(cond)
             vs = curve.inverse(gamma_now[m])
             slope[m] = np.where(np.isnan(vs), slope[m], curve.secant_slope(vs))
         psi_floor = np.minimum(q0 + q1 * mesh.speed_limit_mps**2, q0)
         psi_ceil = np.minimum(q0, 1.0)
-        lo_psi = np.maximum(psi_now - half_psi, psi_floor)
-        hi_psi = np.minimum(psi_now + half_psi, psi_ceil)
         # γ windows nest inside the previous ones (the lower edge never above zero creep).
-        outer_lo, outer_hi = np.minimum(setup.gamma_lower, 0.0), setup.gamma_upper
-        lo_g = np.maximum(gamma_now - half_gamma, outer_lo)
-        hi_g = np.minimum(gamma_now + half_gamma, outer_hi)
+        outer = replace(
+            setup,
+            psi_lower=psi_floor,
+            psi_upper=psi_ceil,
+            gamma_lower=np.minimum(setup.gamma_lower, 0.0),
+        )
         trial = AdhesionSetup(
-            psi_lower=lo_psi,
-            psi_upper=hi_psi,
-            gamma_lower=lo_g,
-            gamma_upper=hi_g,
+            psi_lower=np.maximum(psi_now - half_psi, psi_floor),
+            psi_upper=np.minimum(psi_now + half_psi, psi_ceil),
+            gamma_lower=np.maximum(gamma_now - half_gamma, outer.gamma_lower),
+            gamma_upper=np.minimum(gamma_now + half_gamma, outer.gamma_upper),
             psi_q0=q0,
             psi_q1=q1,
             creep_slope=slope,
@@ -188,16 +224,9 @@ def refine(
             half_psi *= 2
             half_gamma *= 2
             continue
-        psi_sol = q0 + q1 * (new.b[:-1] + new.b[1:]) / 2
-        gam_sol = slope * new.creep_model_mps
-        eps = 1e-6
-        touched = (
-            ((psi_sol <= lo_psi + eps) & (lo_psi > psi_floor + eps))
-            | ((psi_sol >= hi_psi - eps) & (hi_psi < psi_ceil - eps))
-            | ((gam_sol <= lo_g + eps) & (lo_g > outer_lo + eps))
-            | ((gam_sol >= hi_g - eps) & (hi_g < outer_hi - eps))
-        )
+        hit = touched(outer, trial, new)
         setup, sol = trial, new
-        half_psi = np.where(touched, half_psi * 2, half_psi * WINDOW_SHRINK)
-        half_gamma = np.where(touched, half_gamma * 2, half_gamma * WINDOW_SHRINK)
-    return setup, sol
+        used_psi, used_gamma = half_psi.copy(), half_gamma.copy()
+        half_psi = np.where(hit, half_psi * 2, half_psi * WINDOW_SHRINK)
+        half_gamma = np.where(hit, half_gamma * 2, half_gamma * WINDOW_SHRINK)
+    return Refined(setup, sol, used_psi, used_gamma, converged)
