@@ -111,12 +111,13 @@ class LearnedWindows:
         solves: int,
         before: LearnedWindows | None = None,
     ) -> LearnedWindows:
-        """Per band the median of the segments' half-widths; a band without segments keeps what
+        """Per band the median of the segments' half-widths (the narrowest would be too narrow
+        for most lines: their windows bind and widen again); a band without segments keeps what
         was learned `before`, else takes its nearest band's."""
         band = speed_band(speed_mps)
         seen = np.unique(band)
-        psi_b = np.array([np.min(psi_half[band == k]) for k in seen])
-        gamma_b = np.array([np.min(gamma_half[band == k]) for k in seen])
+        psi_b = np.array([np.median(psi_half[band == k]) for k in seen])
+        gamma_b = np.array([np.median(gamma_half[band == k]) for k in seen])
         every = np.arange(BANDS)
         nearest = seen[np.abs(every[:, None] - seen[None, :]).argmin(axis=1)]
         index = np.searchsorted(seen, nearest)

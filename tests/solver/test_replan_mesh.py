@@ -1,0 +1,201 @@
+"""Graded re-plan meshes and the receding horizon against the uniform re-plan they replace.
+
+The 100 km example is planned dry and re-planned from its own state at km 20.5 with the rail wet
+to km 55, as a DAS would when the rail turns wet ahead.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+import numpy as np
+import pytest
+
+from schemas.plan import PlanRequest, PlanResponse
+from schemas.replan import ReplanOptions, RunState
+from service.examples import EXAMPLES_DIR
+from solver.grading import COARSEST_M, GROWTH, Grading
+from solver.planner import PlanOutcome, plan
+from solver.replan import replan
+from solver.runstate import StandingPlan
+
+AT_M = 20_500.0
+WET_TO_M = 55_000.0
+NEAR_M = 10_000.0
+
+
+def _request(name: str, **options: Any) -> PlanRequest:
+    data = json.loads((EXAMPLES_DIR / name).read_text())
+    data["rail_conditions"] = []
+    data.setdefault("options", {}).update(options)
+    return PlanRequest.model_validate_json(json.dumps(data))
+
+
+def _state(response: PlanResponse, position_m: float) -> RunState:
+    nodes = response.profile.nodes
+    k = int(np.argmin(np.abs(np.asarray(nodes.position_m) - position_m)))
+    return RunState(
+        position_m=nodes.position_m[k], speed_mps=nodes.speed_mps[k], elapsed_s=nodes.time_s[k]
+    )
+
+
+def _wet(request: PlanRequest, start_m: float, end_m: float) -> PlanRequest:
+    data = request.model_dump(mode="json")
+    data["rail_conditions"] = [{"start_m": start_m, "end_m": end_m, "condition": "wet"}]
+    return PlanRequest.model_validate_json(json.dumps(data))
+
+
+@pytest.fixture(scope="module")
+def standing() -> tuple[PlanRequest, PlanOutcome]:
+    request = _request("line_100km_dry.json")
+    return request, plan(request)
+
+
+def _replan(
+    standing: tuple[PlanRequest, PlanOutcome], **options: Any
+) -> tuple[PlanResponse, RunState]:
+    request, planned = standing
+    state = _state(planned.response, AT_M)
+    wet = _wet(request, state.position_m, WET_TO_M)
+    out = replan(
+        wet,
+        state,
+        plan_id="re",
+        replanned_from=planned.response.plan_id,
+        time_limit_s=60.0,
+        standing=StandingPlan.from_response(planned.response, planned.windows),
+        options=ReplanOptions.model_validate(options),
+    )
+    return out.response, state
+
+
+@pytest.fixture(scope="module")
+def uniform(standing: tuple[PlanRequest, PlanOutcome]) -> PlanResponse:
+    return _replan(standing, replan_mesh="uniform")[0]
+
+
+@pytest.fixture(scope="module")
+def graded(standing: tuple[PlanRequest, PlanOutcome]) -> PlanResponse:
+    return _replan(standing)[0]
+
+
+def _speed_kmh(response: PlanResponse, x_m: np.ndarray) -> np.ndarray:
+    nodes = response.profile.nodes
+    return 3.6 * np.interp(x_m, nodes.position_m, nodes.speed_mps)
+
+
+def _energy_to_kwh(response: PlanResponse, x_m: float) -> float:
+    """Net segment energy from the response's start to `x_m` (kWh, auxiliaries apart)."""
+    seg = response.profile.segments
+    start, end = np.asarray(seg.start_m), np.asarray(seg.end_m)
+    share = np.clip((x_m - start) / (end - start), 0.0, 1.0)
+    return float((np.asarray(seg.energy_kwh) * share).sum())
+
+
+def test_grading_grows_geometrically_from_its_zones() -> None:
+    g = Grading(100.0, np.array([[1_000.0, 2_000.0]]))
+    s = np.array([1_500.0, 2_000.0, 3_000.0, 50_000.0])
+    assert g.size_m(s) == pytest.approx([100.0, 100.0, 100.0 + (GROWTH - 1) * 1_000.0, COARSEST_M])
+    nodes = g.nodes_m(np.array([0.0, 1_000.0, 2_000.0, 30_000.0]))
+    seg = np.diff(nodes)
+    inside = (nodes[:-1] >= 1_000.0) & (nodes[1:] <= 2_000.0)
+    assert seg[inside] == pytest.approx(100.0, rel=0.05)
+    assert seg.max() <= COARSEST_M + 1e-6
+    ratio = seg[1:] / seg[:-1]
+    after = nodes[1:-1] > 2_000.0
+    assert ratio[after].max() < GROWTH * 1.1  # no jump above the growth, but where a cut falls
+    assert {0.0, 1_000.0, 2_000.0, 30_000.0} <= set(nodes.tolist())
+
+
+def test_graded_replan_matches_the_uniform_one_near_the_train_and_over_the_rest(
+    uniform: PlanResponse, graded: PlanResponse
+) -> None:
+    assert graded.checks_passed and uniform.checks_passed
+    assert graded.segments < 0.5 * uniform.segments
+    x0 = graded.profile.nodes.position_m[0]
+    near = np.linspace(x0, x0 + NEAR_M, 401)
+    assert np.max(np.abs(_speed_kmh(graded, near) - _speed_kmh(uniform, near))) < 0.5
+    e_uniform = _energy_to_kwh(uniform, x0 + NEAR_M)
+    assert _energy_to_kwh(graded, x0 + NEAR_M) == pytest.approx(e_uniform, rel=5e-4)
+    assert graded.energy_kwh == pytest.approx(uniform.energy_kwh, rel=1e-3)
+    assert graded.running_time_s == pytest.approx(uniform.running_time_s, abs=1.0)
+
+
+def test_graded_replan_says_which_stretches_are_coarse(graded: PlanResponse) -> None:
+    seg = graded.profile.segments
+    start, end = np.asarray(seg.start_m), np.asarray(seg.end_m)
+    long = (end - start) > 150.0
+    assert graded.coarse_spans
+    covered = np.zeros(len(start), bool)
+    for span in graded.coarse_spans:
+        inside = (start >= span.start_m - 1e-6) & (end <= span.end_m + 1e-6)
+        assert inside.sum() == span.segments
+        assert (end - start)[inside].max() == pytest.approx(span.longest_segment_m)
+        covered |= inside
+    assert np.array_equal(covered, long)
+    # Fine where the driver follows the plan now and before the terminus.
+    x0 = start[0]
+    assert not long[end <= x0 + NEAR_M].any()
+    assert not long[start >= 100_000.0 - 8_000.0].any()
+
+
+def test_uniform_replan_has_no_coarse_stretch(uniform: PlanResponse) -> None:
+    assert uniform.coarse_spans == []
+
+
+def test_every_plan_carries_the_running_times_dual() -> None:
+    """The price a horizon uses is the energy one more second saves (finite difference)."""
+    request = _request("short_line.json")
+    a = plan(request).response
+    longer = request.timetable.model_copy(
+        update={"running_time_s": request.timetable.running_time_s + 2.0}
+    )
+    b = plan(request.model_copy(update={"timetable": longer})).response
+    assert a.time_price_kwh_per_s is not None and a.time_price_kwh_per_s > 0
+    finite = (a.energy_kwh - b.energy_kwh) / 2.0
+    assert a.time_price_kwh_per_s == pytest.approx(finite, rel=0.05)
+
+
+def test_horizon_replan_plans_to_its_end_and_prices_the_rest(
+    standing: tuple[PlanRequest, PlanOutcome], uniform: PlanResponse
+) -> None:
+    horizon, state = _replan(standing, horizon_m=40_000.0)
+    _, planned = standing
+    nodes = horizon.profile.nodes
+    assert horizon.horizon_end_m is not None
+    assert horizon.horizon_end_m >= max(state.position_m + 40_000.0, WET_TO_M)
+    assert nodes.position_m[-1] == pytest.approx(horizon.horizon_end_m)
+    # It ends at the standing plan's speed there, and leaves the rest the time it is given.
+    ref = planned.response.profile.nodes
+    at_end = np.interp(horizon.horizon_end_m, ref.position_m, ref.speed_mps)
+    assert nodes.speed_mps[-1] == pytest.approx(at_end, abs=0.05)
+    left = planned.response.running_time_s - state.elapsed_s - horizon.running_time_s
+    assert horizon.horizon_time_left_s == pytest.approx(left, abs=0.01)
+    assert horizon.time_price_kwh_per_s == pytest.approx(planned.response.time_price_kwh_per_s)
+    arrival = next(c for c in horizon.checks if c.name == "arrival_time")
+    assert not arrival.enforced and "horizon" in arrival.detail
+    assert horizon.checks_passed
+    # Priced: the standing plan beyond the horizon, less the price of the time left beyond it.
+    ref_t = np.interp(horizon.horizon_end_m, ref.position_m, ref.time_s)
+    beyond_s = ref.time_s[-1] - ref_t
+    beyond_kwh = _energy_to_kwh(planned.response, 1e9) - _energy_to_kwh(
+        planned.response, horizon.horizon_end_m
+    )
+    aux_kw = _request("line_100km_dry.json").train_spec.auxiliary_power_w / 1e3
+    beyond_kwh += aux_kw * beyond_s / 3600
+    priced = (
+        horizon.energy_kwh
+        + beyond_kwh
+        - horizon.time_price_kwh_per_s * (horizon.horizon_time_left_s - beyond_s)
+    )
+    assert priced == pytest.approx(uniform.energy_kwh, rel=1e-3)
+
+
+def test_horizon_reaching_the_approach_to_the_terminus_plans_the_whole_rest(
+    standing: tuple[PlanRequest, PlanOutcome], graded: PlanResponse
+) -> None:
+    whole, _ = _replan(standing, horizon_m=75_000.0)
+    assert whole.horizon_end_m is None and whole.horizon_time_left_s is None
+    assert whole.profile.nodes.position_m[-1] == pytest.approx(100_000.0)
+    assert whole.energy_kwh == pytest.approx(graded.energy_kwh, rel=1e-9)
