@@ -115,6 +115,50 @@ def test_metrics_expose_requests_and_solves(client: TestClient, dry_plan: dict[s
     assert samples[("eetc_solves_in_flight",)] == 0
 
 
+def test_metrics_count_the_bounds_cache(
+    client: TestClient, request_factory: Callable[..., PlanRequest]
+) -> None:
+    def windows(samples: dict[tuple[str, ...], float], result: str) -> float:
+        key = ("eetc_bounds_cache_lookups_total", 'kind="windows"', f'result="{result}"')
+        return samples.get(key, 0.0)
+
+    before = metric_samples(client.get("/metrics").text)
+    refined = request_factory(rail_conditions=((1_000.0, 4_000.0, "wet"),), accuracy="refined")
+    response = client.post("/plan", json=_body(refined))
+    assert response.status_code == 200, response.text
+    plan = response.json()
+    after = metric_samples(client.get("/metrics").text)
+    counted = sum(windows(after, r) - windows(before, r) for r in ("hit", "miss"))
+    assert counted == 1
+    hit = [b["windows_from_cache"] for b in plan["bounds"]]
+    assert len(set(hit)) == 1 and windows(after, "hit" if hit[0] else "miss") > 0
+    assert plan["adhesion_accuracy"]["err_max"] < 0.01
+    box = ("eetc_bounds_cache_lookups_total", 'kind="box"', 'result="hit"')
+    assert after[box] >= 1  # the solver processes start with the CRH380AL boxes
+
+
+def test_replan_mesh_option_is_kept_apart_from_the_plan(
+    client: TestClient, dry_plan: dict[str, Any]
+) -> None:
+    state = _state_at(dry_plan, STATE_AT_M)
+    answers = {}
+    for mesh in ("uniform", "graded"):
+        body = {
+            "plan_id": dry_plan["plan_id"],
+            "state": state,
+            "rail_conditions": _wet(*NEW_WET_SPAN_M),
+            "options": {"replan_mesh": mesh},
+        }
+        response = client.post("/replan", json=body)
+        assert response.status_code == 200, response.text
+        answers[mesh] = response.json()
+        _assert_physics(answers[mesh])
+    # On 5 km ahead the graded mesh is fine throughout: the same plan.
+    assert answers["graded"]["segments"] == answers["uniform"]["segments"]
+    assert answers["graded"]["coarse_spans"] == answers["uniform"]["coarse_spans"] == []
+    assert answers["graded"]["energy_kwh"] == pytest.approx(answers["uniform"]["energy_kwh"])
+
+
 # --- plan ------------------------------------------------------------------------------------
 
 
@@ -376,6 +420,8 @@ def test_unknown_plan_id_is_404(client: TestClient, dry_plan: dict[str, Any]) ->
         (lambda b: b["state"].update(elapsed_s=700.0), "state.elapsed_s"),
         (lambda b: b["state"].update(speed_mps=-1.0), "state.speed_mps"),
         (lambda b: b.update(rail_conditions=_wet(9_000, 11_000)), "rail_conditions.0.end_m"),
+        (lambda b: b.update(options={"horizon_m": 100.0}), "options.horizon_m"),
+        (lambda b: b.update(options={"replan_mesh": "coarse"}), "options.replan_mesh"),
     ],
 )
 @pytest.mark.parametrize("inline", [False, True], ids=["by-id", "inline"])

@@ -199,3 +199,27 @@ def test_horizon_reaching_the_approach_to_the_terminus_plans_the_whole_rest(
     assert whole.horizon_end_m is None and whole.horizon_time_left_s is None
     assert whole.profile.nodes.position_m[-1] == pytest.approx(100_000.0)
     assert whole.energy_kwh == pytest.approx(graded.energy_kwh, rel=1e-9)
+
+
+def test_inline_horizon_replan_takes_its_price_from_a_coarse_plan_of_the_rest(
+    standing: tuple[PlanRequest, PlanOutcome], uniform: PlanResponse
+) -> None:
+    request, planned = standing
+    state = _state(planned.response, AT_M)
+    wet = _wet(request, state.position_m, WET_TO_M)
+    out = replan(
+        wet,
+        state,
+        plan_id="inline",
+        replanned_from=None,
+        time_limit_s=60.0,
+        options=ReplanOptions(horizon_m=40_000.0),
+    ).response
+    assert out.horizon_end_m is not None and out.checks_passed
+    # Without a standing plan the horizon reaches past the wet stretch it is told of.
+    assert out.horizon_end_m >= WET_TO_M
+    assert out.time_price_kwh_per_s is not None
+    assert out.time_price_kwh_per_s == pytest.approx(uniform.time_price_kwh_per_s, rel=0.05)
+    x0 = out.profile.nodes.position_m[0]
+    near = np.linspace(x0, x0 + NEAR_M, 201)
+    assert np.max(np.abs(_speed_kmh(out, near) - _speed_kmh(uniform, near))) < 2.0
