@@ -124,6 +124,46 @@ class ConicResult:
     """The multipliers of the named non-negative rows."""
 
 
+def _cone_signature(cones: list[object]) -> tuple[tuple[str, int], ...]:
+    return tuple((type(c).__name__, int(getattr(c, "dim", 0))) for c in cones)
+
+
+class SolverReuse:
+    """The last Clarabel solver of a plan and its structure, for the plan's next solves: a
+    re-solve of the same mesh with other data (settling, refinement) skips Clarabel's setup.
+
+    Needs Clarabel's presolve off (its reductions depend on the data). A reused solver keeps
+    the time limit it was set up with.
+    """
+
+    def __init__(self) -> None:
+        self._solver: clarabel.DefaultSolver | None = None
+        self._indptr = np.zeros(0, np.int64)
+        self._indices = np.zeros(0, np.int64)
+        self._cones: tuple[tuple[str, int], ...] = ()
+        self.reused = 0
+
+    def keep(self, solver: clarabel.DefaultSolver, a: sp.csc_matrix, cones: list[object]) -> None:
+        self._solver, self._cones = solver, _cone_signature(cones)
+        self._indptr, self._indices = a.indptr.copy(), a.indices.copy()
+
+    def updated(
+        self, a: sp.csc_matrix, b: np.ndarray, q: np.ndarray, cones: list[object]
+    ) -> clarabel.DefaultSolver | None:
+        """The kept solver with this program's data, or None when the structure differs."""
+        same = (
+            self._solver is not None
+            and np.array_equal(a.indptr, self._indptr)
+            and np.array_equal(a.indices, self._indices)
+            and _cone_signature(cones) == self._cones
+        )
+        if not same or self._solver is None:
+            return None
+        self._solver.update(q=q, b=b, A=a.data)
+        self.reused += 1
+        return self._solver
+
+
 class ConicProgram:
     """min qᵀx subject to zero, non-negative and 3-dimensional second-order cone constraints."""
 
@@ -191,11 +231,21 @@ class ConicProgram:
             np.add.at(q, self._objective.cols, self._objective.vals)
         return a, f.const, q, cones
 
-    def solve(self, settings: clarabel.DefaultSettings) -> ConicResult:
-        """Assemble and solve; the wall time covers Clarabel's setup and solve."""
+    def solve(
+        self, settings: clarabel.DefaultSettings, reuse: SolverReuse | None = None
+    ) -> ConicResult:
+        """Assemble and solve; the wall time covers Clarabel's setup and solve. With `reuse`, a
+        program of the same structure as the last one updates that solver's data instead of
+        setting up a new one (its KKT pattern, ordering and symbolic factorisation stay)."""
         a, b, q, cones = self.matrices()
         started = time.perf_counter()
-        solver = clarabel.DefaultSolver(sp.csc_matrix((self.n, self.n)), q, a, b, cones, settings)
+        solver = reuse.updated(a, b, q, cones) if reuse is not None else None
+        if solver is None:
+            solver = clarabel.DefaultSolver(
+                sp.csc_matrix((self.n, self.n)), q, a, b, cones, settings
+            )
+            if reuse is not None:
+                reuse.keep(solver, a, cones)
         sol = solver.solve()
         elapsed = time.perf_counter() - started
         const = self._objective.const[0] if self._objective is not None else 0.0

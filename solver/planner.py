@@ -17,7 +17,13 @@ from schemas.plan import Accuracy, ModelKind, PlanOptions, PlanRequest, PlanResp
 from schemas.plausibility import plausibility_warnings
 from solver.adhesion import mode_masks
 from solver.bounds import DEFAULT_CACHE, BoundsCache, LearnedWindows
-from solver.errors import InfeasibleKind, ProgramInfeasible, SolverTimeLimitError
+from solver.conic import SolverReuse
+from solver.errors import (
+    InfeasibleKind,
+    NumericalSolverError,
+    ProgramInfeasible,
+    SolverTimeLimitError,
+)
 from solver.feasibility import check_journey, highest_end_speed_mps, route_of
 from solver.grading import Grading
 from solver.mesh import Mesh, build_mesh
@@ -93,6 +99,8 @@ class PlanContext:
     cache: BoundsCache = DEFAULT_CACHE
     boxes: Boxes = field(default_factory=dict)
     learned: dict[RailCondition, LearnedWindows] = field(default_factory=dict)
+    reuse: SolverReuse = field(default_factory=SolverReuse)
+    """The plan's last Clarabel solver, for re-solves of the same structure."""
     """Windows earlier refinements learned, for every rail mode of a refined plan (else none)."""
     start_s: float = 0.0
     """The program's start in seconds from the journey's departure (windows are given so)."""
@@ -116,11 +124,12 @@ class PlanContext:
         """The same context with a clock of its own (a diagnosis after a failed plan)."""
         return replace(self, clock=Clock.starting(self.clock.time_limit_s))
 
-    def run(self, data: ProgramData) -> Solution:
-        """Build and solve one program on the request's backend, within the clock."""
+    def run(self, data: ProgramData, refine: bool = False) -> Solution:
+        """Build and solve one program on the request's backend, within the clock; `refine`:
+        with Clarabel's iterative refinement from the start."""
         o = self.options
         built = build(data, BackendChoice(o.backend.value, o.cvxpy_solver))
-        sol = solve(built, time_limit_s=self.clock.left_s())
+        sol = solve(built, time_limit_s=self.clock.left_s(), reuse=self.reuse, refine=refine)
         self.clock.build_s += built.build_s
         self.clock.solve_s += sol.solve_s
         self.clock.solves += 1
@@ -707,22 +716,42 @@ def plan(
     if ctx.learned:
         saved = max(max(w.solves for w in ctx.learned.values()) - ctx.clock.solves, 0)
         cache.saved(saved)
-    response = build_response(
-        data,
-        sol,
-        request=request,
-        windows_from_cache=bool(ctx.learned) if ctx.options.accuracy == Accuracy.refined else None,
-        solves_saved=saved,
-        check_mesh=mesh,
-        boxes=ctx.boxes,
-        plan_id=plan_id,
-        warnings=warnings,
-        solves=ctx.clock.solves,
-        build_s=ctx.clock.build_s,
-        solve_s=ctx.clock.solve_s,
-        started=started,
-    )
+
+    def respond(sol: Solution) -> PlanResponse:
+        return build_response(
+            data,
+            sol,
+            request=request,
+            windows_from_cache=(
+                bool(ctx.learned) if ctx.options.accuracy == Accuracy.refined else None
+            ),
+            solves_saved=saved,
+            check_mesh=mesh,
+            boxes=ctx.boxes,
+            plan_id=plan_id,
+            warnings=warnings,
+            solves=ctx.clock.solves,
+            build_s=ctx.clock.build_s,
+            solve_s=ctx.clock.solve_s,
+            started=started,
+        )
+
+    response = respond(sol)
+    if not response.checks_passed and not sol.refined and not _overspeed(response):
+        # Without iterative refinement the KKT solves are a little less exact: a failed check
+        # may be theirs. The same program once more with it; kept if its checks pass.
+        try:
+            again = ctx.run(data, refine=True)
+        except (Infeasible, NumericalSolverError):
+            again = None
+        if again is not None and (retried := respond(again)).checks_passed:
+            response, sol = retried, again
     return PlanOutcome(response, mesh, sol, setup_windows(data.adhesion))
+
+
+def _overspeed(response: PlanResponse) -> bool:
+    """A hardest-braking plan: its speed-limit check fails by design, its warning says so."""
+    return any("cannot brake in time" in w for w in response.warnings)
 
 
 def minimum_running_time(

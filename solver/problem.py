@@ -62,6 +62,9 @@ class AdhesionSetup:
     """The speed per segment the ψ tangents and creep secants were placed at (m/s)."""
     tangent_force_n: np.ndarray | None = None
     """The rail force per segment the creep secants were placed at (N)."""
+    windowed: bool = False
+    """A refinement's windows: every segment gets its window rows, tight or not, so that the
+    refinement's programs share one structure (and re-solve without Clarabel's setup)."""
 
 
 @dataclass(frozen=True)

@@ -32,6 +32,8 @@ class Solution:
     time_price_j_per_s: float | None = None
     """The running time's multiplier: energy one more second would save (J/s); None without
     a running-time row."""
+    refined: bool = False
+    """Solved with iterative refinement (no re-solve with it can do better)."""
 
     @property
     def total_time_s(self) -> float:
@@ -80,6 +82,7 @@ def solution_from_values(
     solve_s: float,
     compile_s: float,
     duals: dict[str, np.ndarray] | None = None,
+    refined: bool = False,
 ) -> Solution:
     """A `Solution` in SI units from the scaled variable values (and the named rows'
     multipliers) of either backend."""
@@ -102,4 +105,5 @@ def solution_from_values(
         extras={k: values[k] for k in EXTRAS if k in values},
         dwell_s=values["dwell"] * T0 if "dwell" in values else np.zeros(0),
         time_price_j_per_s=None if time_dual is None else float(time_dual[0]) * E0 / T0,
+        refined=refined,
     )

@@ -8,6 +8,7 @@ from typing import Any
 
 from solver.backends.base import Outcome
 from solver.backends.direct import DirectBackend
+from solver.conic import SolverReuse
 from solver.errors import NumericalSolverError, SolverTimeLimitError
 from solver.problem import ProgramData
 from solver.program import assemble
@@ -58,12 +59,20 @@ def build(data: ProgramData, choice: BackendChoice = DIRECT) -> Built:
     return Built(data, backend, handles, time.perf_counter() - started)
 
 
-def solve(built: Built, *, time_limit_s: float = DEFAULT_TIME_LIMIT_S) -> Solution:
-    """Solve; a plan only for the `plan` and `plan_inaccurate` outcomes (flagged, still checked).
+def solve(
+    built: Built,
+    *,
+    time_limit_s: float = DEFAULT_TIME_LIMIT_S,
+    reuse: SolverReuse | None = None,
+    refine: bool = False,
+) -> Solution:
+    """Solve (with `reuse`, the direct backend keeps its solver for programs of the same
+    structure; `refine`: with iterative refinement from the start); a plan only for the `plan`
+    and `plan_inaccurate` outcomes (flagged, still checked).
 
     Raises `Infeasible`, `SolverTimeLimitError` or `NumericalSolverError` otherwise.
     """
-    raw = built.backend.solve(built.handles, time_limit_s)
+    raw = built.backend.solve(built.handles, time_limit_s, reuse, refine)
     if raw.outcome in (Outcome.plan, Outcome.plan_inaccurate):
         return solution_from_values(
             raw.values,
@@ -73,6 +82,7 @@ def solve(built: Built, *, time_limit_s: float = DEFAULT_TIME_LIMIT_S) -> Soluti
             solve_s=raw.solve_s,
             compile_s=raw.compile_s,
             duals=raw.duals,
+            refined=raw.refined,
         )
     if raw.outcome is Outcome.infeasible:
         raise Infeasible(raw.status)

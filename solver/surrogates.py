@@ -217,6 +217,7 @@ def refine(
             penalty_lambda=setup.penalty_lambda,
             tangent_speed_mps=v,
             tangent_force_n=sol.adhesion_force_n,
+            windowed=True,
         )
         try:
             new = solve(trial)

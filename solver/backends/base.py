@@ -34,6 +34,8 @@ class RawResult:
     solve_s: float
     compile_s: float = 0.0
     duals: dict[str, np.ndarray] = field(default_factory=dict)
+    refined: bool = False
+    """Clarabel's answer came with iterative refinement of its KKT solves."""
 
 
 class TermLedger:

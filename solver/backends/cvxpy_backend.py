@@ -89,8 +89,11 @@ class CvxpyBackend(TermLedger):
     def add_objective(self, expr: Any) -> None:
         self._objective = self._objective + expr
 
-    def solve(self, handles: Handles, time_limit_s: float) -> RawResult:
-        """Compile (without DPP: tens of ms instead of seconds) and solve."""
+    def solve(
+        self, handles: Handles, time_limit_s: float, reuse: object = None, refine: bool = False
+    ) -> RawResult:
+        """Compile (without DPP: tens of ms instead of seconds) and solve (`reuse` and `refine`
+        are the direct backend's: cvxpy compiles anew, its solver keeps its own settings)."""
         problem = cp.Problem(cp.Minimize(self._objective), self.constraints)
         options: dict[str, Any] = {}
         if self.solver == "CLARABEL":
@@ -127,4 +130,5 @@ class CvxpyBackend(TermLedger):
             iterations=int(stats.num_iters or 0) if stats else 0,
             solve_s=float(stats.solve_time or 0.0) if stats else 0.0,
             compile_s=float(problem.compilation_time or 0.0),
+            refined=True,
         )

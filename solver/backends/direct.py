@@ -13,7 +13,7 @@ import clarabel
 import numpy as np
 
 from solver.backends.base import Outcome, RawResult, TermLedger
-from solver.conic import Affine, ConicProgram, hstack
+from solver.conic import Affine, ConicProgram, SolverReuse, hstack
 from solver.terms.base import Handles
 
 CLARABEL_OUTCOMES = {
@@ -31,10 +31,13 @@ def clarabel_settings(time_limit_s: float, refine: bool = False) -> clarabel.Def
     """Clarabel settings: energies to 1e-6 relative, far below what the physics can claim.
 
     Iterative refinement of the KKT solves is off unless `refine`: on these programs it is
-    about a third of each iteration and changes neither the iterations nor the optimum.
+    about a third of each iteration and changes neither the iterations nor the optimum. Presolve
+    is off: it only drops infinite bounds, which these programs do not have.
     """
     s = clarabel.DefaultSettings()
     s.iterative_refinement_enable = refine
+    s.presolve_enable = False  # its reductions depend on the data: no structure reuse with it
+    s.input_sparse_dropzeros = False
     s.verbose = False
     s.time_limit = time_limit_s
     s.max_iter = 200
@@ -84,16 +87,27 @@ class DirectBackend(TermLedger):
     def add_objective(self, expr: Affine) -> None:
         self._objective = self._objective + expr
 
-    def solve(self, handles: Handles, time_limit_s: float) -> RawResult:
-        """Solve with Clarabel, again with iterative refinement if the first answer is not
-        `Solved`; the wall time covers setup and solve (both, if two)."""
+    def solve(
+        self,
+        handles: Handles,
+        time_limit_s: float,
+        reuse: SolverReuse | None = None,
+        refine: bool = False,
+    ) -> RawResult:
+        """Solve with Clarabel (reusing `reuse`'s solver where the structure repeats), again
+        with iterative refinement if the first answer is not `Solved` (or with it from the
+        start, `refine`); the wall time covers setup and solve (both, if two)."""
         self.program.minimize(self._objective)
         started = time.perf_counter()
-        result = self.program.solve(clarabel_settings(time_limit_s))
-        if result.status != "Solved":
+        result = self.program.solve(
+            clarabel_settings(time_limit_s, refine), None if refine else reuse
+        )
+        refined = refine
+        if result.status != "Solved" and not refine:
             left = time_limit_s - (time.perf_counter() - started)
             if left > 0:
                 result = self.program.solve(clarabel_settings(left, refine=True))
+                refined = True
             result = replace(result, solve_s=time.perf_counter() - started)
         outcome = CLARABEL_OUTCOMES.get(result.status, Outcome.failed)
         values, duals = {}, {}
@@ -105,6 +119,7 @@ class DirectBackend(TermLedger):
             status=result.status,
             values=values,
             duals=duals,
+            refined=refined,
             objective=result.objective,
             iterations=result.iterations,
             solve_s=result.solve_s,

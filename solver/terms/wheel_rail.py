@@ -23,7 +23,8 @@ class AdhesionLaw(Term):
     Surrogates γ = p0 vs (the true curve's secant) and ψ = q0 + q1 b̄ (a tangent of the convex
     ψ(√b): a lower bound, so the relaxation cannot loosen the limit). The four planes imply
     Γ_L ≤ γ ≤ Γ_U wherever Ψ_U > Ψ_L; ψ's own box adds rows only where it is tighter than
-    0 ≤ b̄ ≤ limit² already makes it.
+    0 ≤ b̄ ≤ limit² already makes it — but on every segment for a refinement's windows, whose
+    programs then share one structure.
     """
 
     name = "adhesion_law"
@@ -38,13 +39,14 @@ class AdhesionLaw(Term):
         mu = x.rail * (F0 / (a.safety_factor * data.train.powered_mass_kg * G))
         gam = bk.mul(a.creep_slope, vs)
         psi_ = bk.mul(a.psi_q1 * V0**2, x.bbar) + a.psi_q0
-        flat = np.flatnonzero(a.psi_upper - a.psi_lower < 1e-9)
+        every = np.ones(mesh.n, bool) if a.windowed else np.zeros(mesh.n, bool)
+        flat = np.flatnonzero(every | (a.psi_upper - a.psi_lower < 1e-9))
         if len(flat):
             bk.le(a.gamma_lower[flat] - gam[flat])
             bk.le(gam[flat] - a.gamma_upper[flat])
         floor = np.minimum(a.psi_q0 + a.psi_q1 * mesh.speed_limit_mps**2, a.psi_q0)
-        low = np.flatnonzero(a.psi_lower > floor + 1e-12)
-        high = np.flatnonzero(a.psi_upper < a.psi_q0 - 1e-12)
+        low = np.flatnonzero(every | (a.psi_lower > floor + 1e-12))
+        high = np.flatnonzero(every | (a.psi_upper < a.psi_q0 - 1e-12))
         if len(low):
             bk.le(a.psi_lower[low] - psi_[low])
         if len(high):
