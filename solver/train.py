@@ -43,6 +43,21 @@ class Envelope:
             out = np.minimum(out, (hyp + self.hyperbola_c[:, None]).min(axis=0))
         return np.maximum(out, 0.0)
 
+    def binding_between(
+        self, lo_mps: np.ndarray, hi_mps: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Which branches are the envelope somewhere in [lo, hi] (per entry): (line, hyperbola)
+        masks of shape (branches, entries)."""
+        share = np.linspace(0.0, 1.0, 65)[None, :]
+        v = np.maximum(lo_mps[:, None] + (hi_mps - lo_mps)[:, None] * share, 1e-3)
+        lines = self.slopes[:, None, None] * v[None] + self.intercepts[:, None, None]
+        hyp = self.hyperbola_a[:, None, None] / v[None] + self.hyperbola_c[:, None, None]
+        branches = np.concatenate([lines, hyp])
+        lowest = branches.min(axis=0)
+        binds = (branches <= lowest[None] * (1 + 1e-9) + 1e-6).any(axis=2)
+        n_lines = len(self.slopes)
+        return binds[:n_lines], binds[n_lines:]
+
     def binding(self, v_max_mps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Which branches can bind on a segment whose speed stays in [0, v_max] (line, hyperbola).
 

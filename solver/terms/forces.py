@@ -205,6 +205,26 @@ Cut = tuple[np.ndarray, np.ndarray, Envelope, Expr, Expr]
 """Segments, their nodes, the envelope, sign·F_m and the cut (scaled force), one row each."""
 
 
+CUT_WINDOW_SHARE = 0.3
+CUT_WINDOW_MPS = 5.0
+"""A node gets the cuts of the branches that are the envelope within ±30 % and ±5 m/s of its
+tangent point (and under the segment's limit): the others lie above the envelope wherever the
+plan can be near there. A plan that strays further exceeds its envelope at the node, and the
+planner places the cuts again at its own speeds."""
+
+
+def _near_tangent(env: Envelope, data: ProgramData, v0: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Per branch, per segment and side (left node, right node): whether the branch is the
+    envelope near that node's tangent point."""
+    lim = data.mesh.speed_limit_mps
+    out = []
+    for node_v in (v0[:-1], v0[1:]):
+        lo = np.minimum(np.maximum(node_v * (1 - CUT_WINDOW_SHARE) - CUT_WINDOW_MPS, 0.0), lim)
+        hi = np.minimum(node_v * (1 + CUT_WINDOW_SHARE) + CUT_WINDOW_MPS, lim)
+        out.append(np.concatenate(env.binding_between(lo, hi)))
+    return tuple(out)
+
+
 def _node_cuts(
     data: ProgramData, fm: Expr, b: Expr, u: Expr, mul: Callable[[Any, Expr], Expr]
 ) -> Iterator[Cut]:
@@ -215,11 +235,12 @@ def _node_cuts(
     v0[-1] = max(data.boundary.end_speed_mps, 1.0)
     for env, sign in _envelopes(data):
         line_on, hyp_on = _branches(env, data)
-        for k0, c0, on in zip(env.slopes, env.intercepts, line_on, strict=True):
+        near_left, near_right = _near_tangent(env, data, v0)
+        n_lines = len(env.slopes)
+        for k, (k0, c0, on) in enumerate(zip(env.slopes, env.intercepts, line_on, strict=True)):
             if k0 == 0 or not on.any():
                 continue
-            i = np.flatnonzero(on)
-            for node in (i, i + 1):
+            for i, node in _sides(on, near_left[k], near_right[k]):
                 if k0 > 0:
                     speed = u[node]
                 else:
@@ -229,10 +250,10 @@ def _node_cuts(
         for j, (a0, c0) in enumerate(zip(env.hyperbola_a, env.hyperbola_c, strict=True)):
             if not hyp_on[j].any():
                 continue
-            i = np.flatnonzero(hyp_on[j])
             a_s = a0 / (F0 * V0)
             onset = branch_onset_mps(env, j)
-            for node in (i, i + 1):
+            near = (near_left[n_lines + j], near_right[n_lines + j])
+            for i, node in _sides(hyp_on[j], *near):
                 w = np.maximum(v0[node], onset) / V0
                 yield (
                     i,
@@ -243,10 +264,24 @@ def _node_cuts(
                 )
 
 
+def _sides(
+    on: np.ndarray, near_left: np.ndarray, near_right: np.ndarray
+) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+    """The segments and nodes of a branch's cuts: left nodes, then right nodes."""
+    for near, shift in ((near_left, 0), (near_right, 1)):
+        i = np.flatnonzero(on & near)
+        if len(i):
+            yield i, i + shift
+
+
 def node_cuts_settled(data: ProgramData, sol: Solution) -> bool:
     """Whether no binding node cut gives away more than `NODE_CUT_GIVEAWAY` of the envelope at
     the plan's own node speed (a cut far from its tangent point holds the plan below an envelope
-    it could use: the planner then places the cuts again at the plan's speeds)."""
+    it could use: the planner then places the cuts again at the plan's speeds), and the plan
+    keeps within its envelope at every node speed (a branch left out may bind where the plan
+    strayed from the tangent points)."""
+    if node_envelope_excess(data.train, sol) > NODE_ENVELOPE_TOL:
+        return False
     fm, b, u = sol.motor_force_n / F0, sol.b / V0**2, sol.u / V0
     v = sol.speed_mps
     for _, node, env, load, cut in _node_cuts(data, fm, b, u, np.multiply):
