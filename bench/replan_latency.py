@@ -153,6 +153,63 @@ def worker(repeat: int, modes: list[str]) -> None:
     print(json.dumps(out))
 
 
+def refined_cold_vs_warm() -> None:
+    """A refined re-plan (100 km, dry plan, wet from km 20.5) with a cold bounds cache and with
+    one warmed by a refined plan of another line (the 150 km journey, wet from km 90 to 135,
+    braking for its second stop on the wet rail): solves and err_max."""
+    from schemas.plan import PlanRequest
+    from schemas.replan import RunState
+    from solver.bounds import BoundsCache
+    from solver.planner import plan
+    from solver.replan import replan
+    from solver.runstate import StandingPlan
+
+    def refined(name: str) -> PlanRequest:
+        data = case_request(name)
+        data.setdefault("options", {})["accuracy"] = "refined"
+        return PlanRequest.model_validate_json(json.dumps(data))
+
+    warm = BoundsCache()
+    journey = json.loads((EXAMPLES / "journey_150km.json").read_text())
+    journey["rail_conditions"] = [{"start_m": 90_000, "end_m": 135_000, "condition": "wet"}]
+    journey.setdefault("options", {})["accuracy"] = "refined"
+    teacher = PlanRequest.model_validate_json(json.dumps(journey))
+    taught = plan(teacher, cache=warm).response.adhesion_accuracy
+    dry = refined("100 km, km 20.5")
+    planned = plan(dry, cache=BoundsCache())
+    state = RunState(**state_at(planned.response.model_dump(mode="json"), 20_500.0))
+    wet = PlanRequest.model_validate_json(
+        dry.model_copy(
+            update={"rail_conditions": wet_from(state.position_m, dry.line.length_m)}
+        ).model_dump_json()
+    )
+    standing = StandingPlan.from_response(planned.response, planned.windows)
+    print(
+        "\nRefined re-plan, 100 km from km 20.5 (bounds cache warmed on the 150 km journey wet "
+        f"from km 90, which took {taught.solves if taught else '?'} solves)"
+    )
+    for name, cache in (("cold", BoundsCache()), ("warm", warm)):
+        started = time.perf_counter()
+        r = replan(
+            wet,
+            state,
+            plan_id=name,
+            replanned_from="dry",
+            time_limit_s=60.0,
+            standing=standing,
+            cache=cache,
+        ).response
+        ms = 1e3 * (time.perf_counter() - started)
+        acc = r.adhesion_accuracy
+        assert acc is not None
+        print(
+            f"  {name}: {acc.solves} solves, err_max {100 * acc.err_max:.2f} %, "
+            f"{r.energy_kwh:.2f} kWh, {ms:.0f} ms, windows from cache "
+            f"{[b.windows_from_cache for b in r.bounds]}, solves saved {acc.solves_saved}"
+        )
+    print(f"  cache: {warm.counts}")
+
+
 def cumulative_kwh(response: dict[str, Any], x_m: float) -> float:
     """Net energy (kWh, without auxiliaries) from the response's start to `x_m`."""
     seg = response["profile"]["segments"]
@@ -321,6 +378,7 @@ def main() -> None:
             f"/plan 100 km wet: baseline / current: {min(pairs):.2f}, "
             f"{statistics.median(pairs):.2f}"
         )
+    refined_cold_vs_warm()
     http_part(args.baseline.resolve() if args.baseline else None, args.requests)
 
 

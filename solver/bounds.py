@@ -77,6 +77,8 @@ def train_key(spec: TrainSpec) -> str:
     return hashlib.sha256(spec.model_dump_json().encode()).hexdigest()[:16]
 
 
+GRIP_SHARE = 0.9
+"""A segment whose rail force is at least this share of k·μ_max(v)·W·g is at the grip."""
 SPEED_BAND_MPS = 10.0
 """Width of the speed bands the learned windows are kept in (m/s)."""
 BANDS = 12
@@ -90,43 +92,52 @@ def speed_band(speed_mps: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True)
 class LearnedWindows:
-    """Half-widths of the ψ and γ windows a converged refinement used, per speed band, and the
-    solves that refinement took."""
+    """Half-widths of the ψ and γ windows a converged refinement used, per class of segment
+    (0: free, 1: at the grip, where the envelope's error is largest and the windows end
+    narrowest) and speed band, shape (2, BANDS); and the solves that refinement took."""
 
     psi_half: np.ndarray
     gamma_half: np.ndarray
     solves: int
 
-    def at(self, speed_mps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The half-widths at each speed."""
-        band = speed_band(speed_mps)
-        return self.psi_half[band], self.gamma_half[band]
+    def at(self, speed_mps: np.ndarray, at_grip: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The half-widths for segments at these speeds, at the grip or not."""
+        band, grip = speed_band(speed_mps), np.asarray(at_grip, int)
+        return self.psi_half[grip, band], self.gamma_half[grip, band]
 
     @classmethod
     def from_segments(
         cls,
         speed_mps: np.ndarray,
+        at_grip: np.ndarray,
         psi_half: np.ndarray,
         gamma_half: np.ndarray,
         solves: int,
         before: LearnedWindows | None = None,
     ) -> LearnedWindows:
-        """Per band the median of the segments' half-widths (the narrowest would be too narrow
-        for most lines: their windows bind and widen again); a band without segments keeps what
-        was learned `before`, else takes its nearest band's."""
-        band = speed_band(speed_mps)
-        seen = np.unique(band)
-        psi_b = np.array([np.median(psi_half[band == k]) for k in seen])
-        gamma_b = np.array([np.median(gamma_half[band == k]) for k in seen])
+        """Per class and band the median of the segments' half-widths (the narrowest would be
+        too narrow for most lines: their windows bind and widen again). A band without segments
+        keeps what was learned `before`, else takes its class's nearest band's; a class without
+        any, the other class's."""
+        band, grip = speed_band(speed_mps), np.asarray(at_grip, bool)
         every = np.arange(BANDS)
-        nearest = seen[np.abs(every[:, None] - seen[None, :]).argmin(axis=1)]
-        index = np.searchsorted(seen, nearest)
-        psi_all, gamma_all = psi_b[index], gamma_b[index]
-        if before is not None:
-            unseen = ~np.isin(every, seen)
-            psi_all[unseen] = before.psi_half[unseen]
-            gamma_all[unseen] = before.gamma_half[unseen]
-        return cls(psi_all, gamma_all, solves)
+        out_psi, out_gamma = np.full((2, BANDS), np.nan), np.full((2, BANDS), np.nan)
+        for cls_, mask in ((0, ~grip), (1, grip)):
+            seen = np.unique(band[mask])
+            if not len(seen):
+                continue
+            psi_b = np.array([np.median(psi_half[mask & (band == k)]) for k in seen])
+            gamma_b = np.array([np.median(gamma_half[mask & (band == k)]) for k in seen])
+            nearest = np.abs(every[:, None] - seen[None, :]).argmin(axis=1)
+            out_psi[cls_], out_gamma[cls_] = psi_b[nearest], gamma_b[nearest]
+            if before is not None:
+                unseen = ~np.isin(every, seen)
+                out_psi[cls_, unseen] = before.psi_half[cls_, unseen]
+                out_gamma[cls_, unseen] = before.gamma_half[cls_, unseen]
+        for cls_ in (0, 1):
+            if np.isnan(out_psi[cls_]).all():
+                out_psi[cls_], out_gamma[cls_] = out_psi[1 - cls_], out_gamma[1 - cls_]
+        return cls(out_psi, out_gamma, solves)
 
 
 @dataclass
@@ -177,18 +188,20 @@ class BoundsCache:
         condition: RailCondition,
         safety_factor: float,
         speed_mps: np.ndarray,
+        at_grip: np.ndarray,
         psi_half: np.ndarray,
         gamma_half: np.ndarray,
         solves: int,
     ) -> None:
         """Keep the half-widths a converged refinement used on a mode's segments (at their
-        speeds); the solves it took stay those of the first, cold refinement."""
+        speeds, at the grip or not); the solves it took stay those of the first, cold
+        refinement."""
         key = (train_key(train.spec), condition, round(safety_factor, 9))
         with self._lock:
             before = self._windows.get(key)
             cold = before.solves if before is not None else solves
             self._windows[key] = LearnedWindows.from_segments(
-                speed_mps, psi_half, gamma_half, cold, before
+                speed_mps, at_grip, psi_half, gamma_half, cold, before
             )
 
     def saved(self, solves: int) -> None:

@@ -15,8 +15,8 @@ import numpy as np
 from schemas.line import RailCondition
 from schemas.plan import Accuracy, ModelKind, PlanOptions, PlanRequest, PlanResponse
 from schemas.plausibility import plausibility_warnings
-from solver.adhesion import mode_masks
-from solver.bounds import DEFAULT_CACHE, BoundsCache, LearnedWindows
+from solver.adhesion import adhesion_coefficient_max, mode_masks
+from solver.bounds import DEFAULT_CACHE, GRIP_SHARE, BoundsCache, LearnedWindows
 from solver.conic import SolverReuse
 from solver.errors import (
     InfeasibleKind,
@@ -239,12 +239,19 @@ class PlanContext:
             speed_cap_mps=np.full(mesh.n, self.train.max_speed_mps) if soft else None,
         )
 
-    def learned_halves(self, mesh: Mesh, speed_mps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The learned ψ and γ half-widths per segment at `speed_mps` (m/s)."""
+    def learned_halves(self, mesh: Mesh, sol: Solution) -> tuple[np.ndarray, np.ndarray]:
+        """The learned ψ and γ half-widths for each segment of a plan."""
+        speed, grip = sol.rms_speed_mps, at_grip(mesh, self.train, sol, self.options.safety_factor)
         half_psi, half_gamma = np.empty(mesh.n), np.empty(mesh.n)
         for cond, m in mode_masks(mesh.conditions).items():
-            half_psi[m], half_gamma[m] = self.learned[cond].at(speed_mps[m])
+            half_psi[m], half_gamma[m] = self.learned[cond].at(speed[m], grip[m])
         return half_psi, half_gamma
+
+
+def at_grip(mesh: Mesh, train: TrainModel, sol: Solution, k: float) -> np.ndarray:
+    """Segments whose rail force reaches `GRIP_SHARE` of k·μ_max(v)·W·g (true law)."""
+    grip_n = k * adhesion_coefficient_max(sol.rms_speed_mps, mesh.conditions)
+    return np.abs(sol.adhesion_force_n) >= GRIP_SHARE * grip_n * train.powered_mass_kg * G
 
 
 def _settle(ctx: PlanContext, data: ProgramData, sol: Solution) -> tuple[ProgramData, Solution]:
@@ -408,7 +415,7 @@ def _refined(
     widths where every mode has them, and learn the widths it ends with."""
     setup = data.adhesion
     assert setup is not None
-    halves = ctx.learned_halves(mesh, sol.rms_speed_mps) if ctx.learned else None
+    halves = ctx.learned_halves(mesh, sol) if ctx.learned else None
     refined = refine(
         mesh,
         ctx.train,
@@ -420,12 +427,14 @@ def _refined(
     )
     if refined.converged and refined.setup is not setup:
         speed = refined.sol.rms_speed_mps
+        grip = at_grip(mesh, ctx.train, refined.sol, setup.safety_factor)
         for cond, m in mode_masks(mesh.conditions).items():
             ctx.cache.learn(
                 ctx.train,
                 cond,
                 setup.safety_factor,
                 speed[m],
+                grip[m],
                 refined.half_psi[m],
                 refined.half_gamma[m],
                 ctx.clock.solves,

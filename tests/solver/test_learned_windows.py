@@ -18,17 +18,26 @@ from tests.conftest import failed_enforced_checks, make_request
 MIXED = ((1_000.0, 4_000.0, "wet"),)
 
 
-def test_learned_widths_are_kept_per_speed_band() -> None:
-    speed = np.array([5.0, 7.0, 55.0, 58.0])
+def test_learned_widths_are_kept_per_class_and_speed_band() -> None:
+    speed = np.array([5.0, 7.0, 55.0, 58.0, 56.0])
+    grip = np.array([False, False, False, False, True])
     learned = LearnedWindows.from_segments(
-        speed, np.array([0.02, 0.01, 0.004, 0.002]), np.array([0.2, 0.1, 0.04, 0.08]), solves=7
+        speed,
+        grip,
+        np.array([0.02, 0.01, 0.004, 0.002, 0.0005]),
+        np.array([0.2, 0.1, 0.04, 0.08, 0.001]),
+        solves=7,
     )
-    psi, gamma = learned.at(np.array([6.0, 56.0, 30.0, 500.0]))
+    free = np.zeros(4, bool)
+    psi, gamma = learned.at(np.array([6.0, 56.0, 30.0, 500.0]), free)
     assert psi[:2] == pytest.approx([0.015, 0.003])  # the band's median
     assert gamma[:2] == pytest.approx([0.15, 0.06])
     # An empty band takes the nearest seen: 30 m/s is nearer band 5 than band 0.
     assert psi[2] == pytest.approx(0.003) and psi[3] == pytest.approx(0.003)
-    assert len(learned.psi_half) == BANDS and SPEED_BAND_MPS > 0
+    # At the grip: its own widths in every band, learned from the one segment there.
+    psi_g, gamma_g = learned.at(np.array([6.0, 56.0]), np.ones(2, bool))
+    assert psi_g == pytest.approx([0.0005, 0.0005]) and gamma_g == pytest.approx([0.001, 0.001])
+    assert learned.psi_half.shape == (2, BANDS) and SPEED_BAND_MPS > 0
 
 
 def test_a_refined_plan_on_another_line_starts_from_the_learned_windows() -> None:
@@ -82,9 +91,13 @@ def test_fast_plans_ask_nothing_of_the_learned_windows() -> None:
 
 def test_a_refined_replan_with_learned_windows_needs_fewer_solves() -> None:
     """Dry plan, then the rail wet ahead: the re-plan from the standing plan's tangents refines
-    in fewer solves from windows learned on another line than from the default ones."""
+    in fewer solves from windows learned on another line that braked on wet rail too than from
+    the default ones."""
     cache = BoundsCache()
-    plan(make_request(rail_conditions=MIXED, accuracy="refined"), cache=cache)
+    # The teacher brakes on wet rail for its 140 km/h restriction at 6 km.
+    plan(
+        make_request(rail_conditions=((3_000.0, 8_000.0, "wet"),), accuracy="refined"), cache=cache
+    )
     line = {
         "limits": ((0, 200), (4_000, 250)),
         "gradients": ((0, 0.0), (2_000, -8.0), (5_000, 6.0)),
