@@ -53,8 +53,10 @@ def standing() -> tuple[PlanRequest, PlanOutcome]:
 
 
 def _replan(
-    standing: tuple[PlanRequest, PlanOutcome], **options: Any
+    standing: tuple[PlanRequest, PlanOutcome], inline: bool = False, **options: Any
 ) -> tuple[PlanResponse, RunState]:
+    """Re-plan from km 20.5 with the rail wet to km 55: by plan id (from the standing plan's
+    tangents), or `inline` (the request alone)."""
     request, planned = standing
     state = _state(planned.response, AT_M)
     wet = _wet(request, state.position_m, WET_TO_M)
@@ -62,9 +64,9 @@ def _replan(
         wet,
         state,
         plan_id="re",
-        replanned_from=planned.response.plan_id,
+        replanned_from=None if inline else planned.response.plan_id,
         time_limit_s=60.0,
-        standing=StandingPlan.from_response(planned.response, planned.windows),
+        standing=None if inline else StandingPlan.from_response(planned.response, planned.windows),
         options=ReplanOptions.model_validate(options),
     )
     return out.response, state
@@ -204,17 +206,7 @@ def test_horizon_reaching_the_approach_to_the_terminus_plans_the_whole_rest(
 def test_inline_horizon_replan_takes_its_price_from_a_coarse_plan_of_the_rest(
     standing: tuple[PlanRequest, PlanOutcome], uniform: PlanResponse
 ) -> None:
-    request, planned = standing
-    state = _state(planned.response, AT_M)
-    wet = _wet(request, state.position_m, WET_TO_M)
-    out = replan(
-        wet,
-        state,
-        plan_id="inline",
-        replanned_from=None,
-        time_limit_s=60.0,
-        options=ReplanOptions(horizon_m=40_000.0),
-    ).response
+    out, _ = _replan(standing, inline=True, horizon_m=40_000.0)
     assert out.horizon_end_m is not None and out.checks_passed
     # Without a standing plan the horizon reaches past the wet stretch it is told of.
     assert out.horizon_end_m >= WET_TO_M
