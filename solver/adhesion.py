@@ -109,12 +109,18 @@ class CreepCurve:
         target = np.abs(g)
         lo = np.zeros_like(target)
         hi = np.full_like(target, self.peak_creep_mps)
-        for _ in range(60):
+        law = self.magnitude_law()
+        # Bisection to 2⁻²⁴ of the branch, then Newton steps kept inside the bracket: the curve
+        # is increasing and concave there, so they converge from either side to machine precision.
+        for _ in range(24):
             mid = 0.5 * (lo + hi)
-            below = self.gamma(mid) < target
+            below = law(mid)[0] < target
             lo = np.where(below, mid, lo)
             hi = np.where(below, hi, mid)
         vs = 0.5 * (lo + hi)
+        for _ in range(3):
+            value, slope = law(vs)
+            vs = np.clip(vs + (target - value) / np.maximum(slope, 1e-12), lo, hi)
         # Within the solver's tolerance of the peak counts as at the peak.
         return np.where(target <= self.peak * (1 + PEAK_TOLERANCE), np.sign(g) * vs, np.nan)
 

@@ -48,7 +48,7 @@ class Envelope:
     ) -> tuple[np.ndarray, np.ndarray]:
         """Which branches are the envelope somewhere in [lo, hi] (per entry): (line, hyperbola)
         masks of shape (branches, entries)."""
-        share = np.linspace(0.0, 1.0, 65)[None, :]
+        share = np.linspace(0.0, 1.0, 33)[None, :]
         v = np.maximum(lo_mps[:, None] + (hi_mps - lo_mps)[:, None] * share, 1e-3)
         lines = self.slopes[:, None, None] * v[None] + self.intercepts[:, None, None]
         hyp = self.hyperbola_a[:, None, None] / v[None] + self.hyperbola_c[:, None, None]
