@@ -10,7 +10,8 @@ from schemas.base import MAX_LIST_LENGTH, NonNegativeFinite, RequestModel, WireM
 from schemas.line import RailConditionSpan, check_rail_conditions
 from schemas.plan import PlanRequest, check_plan_source
 
-PlanId = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[0-9A-Za-z_-]+$")]
+PLAN_ID_PATTERN = r"^[0-9A-Za-z_-]+$"
+PlanId = Annotated[str, Field(min_length=1, max_length=64, pattern=PLAN_ID_PATTERN)]
 CreepSpeed = Annotated[float | None, Field(gt=0, le=20, allow_inf_nan=False)]
 
 

@@ -172,8 +172,12 @@ class Runtime:
             raise store_unavailable(exc, "the plan was made but cannot be stored") from None
         return result
 
-    async def stored(self, plan_id: str) -> PlanRecord:
-        """A stored plan (404 when the store does not hold it)."""
+    async def stored(
+        self,
+        plan_id: str,
+        fix: str = "send the plan inline as plan_request instead of plan_id",
+    ) -> PlanRecord:
+        """A stored plan (404 when the store does not hold it, saying `fix`)."""
         try:
             record = await anyio.to_thread.run_sync(self.store.get, plan_id)
         except StoreError as exc:
@@ -181,7 +185,6 @@ class Runtime:
         if record is None:
             raise ProblemError(
                 NOT_FOUND,
-                f"no plan {plan_id!r} is stored (unknown or evicted): send the plan inline as "
-                "plan_request instead of plan_id",
+                f"no plan {plan_id!r} is stored (unknown or evicted): {fix}",
             )
         return record

@@ -6,11 +6,12 @@ from __future__ import annotations
 import uuid
 from typing import Annotated
 
-from fastapi import APIRouter, Body, Depends, Request
+from fastapi import APIRouter, Body, Depends, Path, Request
 from fastapi.responses import Response
 from pydantic import ValidationError
 
 from schemas.plan import PlanRequest, PlanResponse, Timings, check_segment_count
+from schemas.simulate import PLAN_ID_PATTERN
 from service.deadline import request_deadline
 from service.deps import API_KEY_SCHEMES, KeyFirstRoute, RuntimeDep, SettingsDep, require_json
 from service.examples import journey_request_example, plan_request_example
@@ -22,6 +23,7 @@ from service.problems import (
     DEADLINE,
     INFEASIBLE,
     INTERNAL,
+    NOT_FOUND,
     NOT_READY,
     OVERLOADED,
     SOLVER_FAILURE,
@@ -136,3 +138,22 @@ async def plan_run(
     check_segments(body, settings)
     with request_deadline(request, settings) as left_s:
         return plan_answer(await runtime.plan(plan_job(body, settings, left_s)))
+
+
+@router.get(
+    "/plans/{plan_id}",
+    name="stored_plan",
+    summary="A stored plan by its plan_id, as /plan or /replan answered it",
+    response_model=PlanResponse,
+    responses=problem_responses(
+        UNAUTHORIZED, VALIDATION, NOT_FOUND, STORE_UNAVAILABLE, INTERNAL, BUSY
+    ),
+    dependencies=API_KEY_SCHEMES,
+)
+async def stored_plan(
+    plan_id: Annotated[str, Path(min_length=1, max_length=64, pattern=PLAN_ID_PATTERN)],
+    runtime: RuntimeDep,
+) -> Response:
+    """The `PlanResponse` the store holds; `404 …/not-found` when unknown or evicted."""
+    record = await runtime.stored(plan_id, fix="plan again with POST /plan")
+    return Response(content=record.response_json, media_type="application/json")
