@@ -132,6 +132,16 @@ def check_segment_count(request: PlanRequest, cap: int) -> None:
     )
 
 
+class AdviceOptions(RequestModel):
+    """How the plan's regimes are merged into advice lines a driver can follow."""
+
+    min_duration_s: Annotated[float, Field(ge=0, le=600, allow_inf_nan=False)] = Field(
+        default=10.0,
+        description="Shortest advice line (s); shorter ones merge into their neighbours (a brake "
+        "is lengthened, never dropped), but for the braking to a standstill.",
+    )
+
+
 class PlanRequest(RequestModel):
     """Everything needed to plan one run between two stops."""
 
@@ -140,6 +150,7 @@ class PlanRequest(RequestModel):
     timetable: Timetable
     rail_conditions: Annotated[list[RailConditionSpan], Field(max_length=MAX_LIST_LENGTH)] = []
     options: PlanOptions = PlanOptions()
+    advice_options: AdviceOptions = AdviceOptions()
     warnings: Annotated[
         list[Annotated[str, Field(max_length=MAX_WARNING_CHARS)]],
         Field(
@@ -318,13 +329,43 @@ class Profile(WireModel):
     segments: SegmentProfile
 
 
+class AdviceReason(StrEnum):
+    """Why an advice line asks for its regime, as the cab shows it.
+
+    `limit_ahead`: braking or coasting for a lower limit; `speed_limit`: reaching or holding the
+    limit; `stop`: braking or coasting to a standstill; `timing_point`: the line ends at a timing
+    point with a window; `wet_rail`: the force rides the adhesion limit of a rail that is not dry;
+    `neutral_section`: the motor is off; `gradient`: the gradient sets the force (holding speed
+    or coasting on a grade); `timetable`: running to the timetable (anything else).
+    """
+
+    limit_ahead = "limit_ahead"
+    speed_limit = "speed_limit"
+    stop = "stop"
+    timing_point = "timing_point"
+    wet_rail = "wet_rail"
+    neutral_section = "neutral_section"
+    gradient = "gradient"
+    timetable = "timetable"
+
+
 class Advice(WireModel):
-    """One line of driver advice: a regime to hold over a stretch."""
+    """One line of driver advice: a regime to hold over a stretch, when, and why."""
 
     start_m: float
     end_m: float
+    start_time_s: float = Field(description="When the train enters the stretch (s, plan clock).")
+    end_time_s: float = Field(description="When it leaves it, or comes to rest there (s).")
     regime: Regime
-    target_speed_kmh: float
+    target_speed_kmh: float = Field(
+        description="Speed at the end of the stretch (the mean speed when cruising)."
+    )
+    reason: AdviceReason
+    regen_share: float | None = Field(
+        default=None,
+        description="Regenerative share of the braking force over the stretch (0–1, by "
+        "force × distance); null where the stretch does not brake.",
+    )
 
 
 class ModeBounds(WireModel):

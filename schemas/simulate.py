@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from enum import StrEnum
 from typing import Annotated
 
 from pydantic import Field, model_validator
@@ -42,6 +43,14 @@ class AntiSlipOptions(RequestModel):
         return self
 
 
+class Follow(StrEnum):
+    """What the simulated driver follows: the plan's speeds and forces, or its advice lines (a
+    driver holding each line's regime: `solver.advice.advice_run`)."""
+
+    plan = "plan"
+    advice = "advice"
+
+
 class SimulateRequest(RequestModel):
     """Track a plan in time on the actual rail conditions (which may differ from the plan's).
 
@@ -54,6 +63,7 @@ class SimulateRequest(RequestModel):
     rail_conditions: (
         Annotated[list[RailConditionSpan], Field(max_length=MAX_LIST_LENGTH)] | None
     ) = Field(default=None, description="Actual conditions of the whole line; dry elsewhere.")
+    follow: Annotated[Follow, Field(strict=False)] = Follow.plan
     anti_slip: bool = True
     anti_slip_options: AntiSlipOptions = AntiSlipOptions()
     sample_s: Annotated[float, Field(ge=0.1, le=60, allow_inf_nan=False)] = 1.0

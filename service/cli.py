@@ -307,6 +307,10 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         from solver.planner import plan
 
         planned = plan(request).response
+    if args.follow_advice:
+        from solver.advice import advice_run_of
+
+        planned = advice_run_of(request, planned)
     try:
         response = simulate(
             request, planned, rail, anti_slip=not args.no_anti_slip, sample_s=body.sample_s
@@ -436,6 +440,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--no-anti-slip", action="store_true", help="run without the anti-slip controller"
+    )
+    p.add_argument(
+        "--follow-advice",
+        action="store_true",
+        help="the driver holds each advice line's regime instead of the plan's forces",
     )
     p.add_argument(
         "--sample-s", type=float, default=1.0, metavar="S", help="series sample period (s, 1)"

@@ -12,8 +12,9 @@ from dataclasses import dataclass
 
 from schemas.line import RailConditionSpan
 from schemas.plan import PlanRequest, PlanResponse
-from schemas.simulate import AntiSlipOptions, SimulateRequest
+from schemas.simulate import AntiSlipOptions, Follow, SimulateRequest
 from service.worker import Failed, FailureKind
+from solver.advice import advice_run_of
 from solver.errors import SolverTimeLimitError
 from solver.simulate import TIMEOUT_FACTOR, simulate
 
@@ -33,6 +34,7 @@ class SimulateJob:
     rail_conditions: list[RailConditionSpan] | None
     anti_slip: bool
     options: AntiSlipOptions
+    follow: Follow
     step_s: float
     sample_s: float
     time_limit_s: float
@@ -48,6 +50,7 @@ class SimulateJob:
             rail_conditions=body.rail_conditions,
             anti_slip=body.anti_slip,
             options=body.anti_slip_options,
+            follow=body.follow,
             step_s=body.step_s,
             sample_s=body.sample_s,
             time_limit_s=time_limit_s,
@@ -91,6 +94,8 @@ def check_request(body: SimulateRequest, request: PlanRequest, time_limit_s: flo
 def run(job: SimulateJob) -> Simulated | Failed:
     """Simulate a job (in a solver process); a run out of its time limit comes back as `Failed`."""
     plan = PlanResponse.model_validate_json(job.plan_json)
+    if job.follow is Follow.advice:
+        plan = advice_run_of(job.request, plan)
     try:
         response = simulate(
             job.request,

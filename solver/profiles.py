@@ -1,10 +1,10 @@
-"""Profiles and driver advice from a solved plan (node and segment arrays, SI units)."""
+"""Profiles from a solved plan (node and segment arrays, SI units); advice: solver.advice."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from schemas.plan import Advice, NodeProfile, Profile, Regime, SegmentProfile
+from schemas.plan import NodeProfile, Profile, Regime, SegmentProfile
 from solver.adhesion import adhesion_coefficient_max, creep_for_force
 from solver.mesh import Mesh
 from solver.solution import Solution
@@ -82,33 +82,3 @@ def build_profile(
 
 def _nullable(x: np.ndarray) -> list[float | None]:
     return [None if np.isnan(v) else float(v) for v in x]
-
-
-def advice_from_profile(profile: Profile) -> list[Advice]:
-    """Merge neighbouring segments of one regime into DAS advice lines.
-
-    The target speed is the speed at the end of the stretch (mean speed when cruising).
-    """
-    seg = profile.segments
-    v_end = profile.nodes.speed_mps[1:]
-    out: list[Advice] = []
-    i = 0
-    n = len(seg.regime)
-    while i < n:
-        j = i
-        while j + 1 < n and seg.regime[j + 1] == seg.regime[i]:
-            j += 1
-        if seg.regime[i] is Regime.cruise:
-            target = float(np.mean(seg.speed_mps[i : j + 1]))
-        else:
-            target = v_end[j]
-        out.append(
-            Advice(
-                start_m=seg.start_m[i],
-                end_m=seg.end_m[j],
-                regime=seg.regime[i],
-                target_speed_kmh=round(3.6 * target, 1),
-            )
-        )
-        i = j + 1
-    return out

@@ -22,9 +22,10 @@ from schemas.plan import (
     Timings,
     WheelsetForm,
 )
+from solver.advice import TIMING_POINT_BAND_S, AdviceContext, build_advice
 from solver.mesh import Mesh
 from solver.problem import AdhesionSetup, ProgramData
-from solver.profiles import advice_from_profile, build_profile
+from solver.profiles import build_profile
 from solver.program import check_plan
 from solver.solution import Solution
 from solver.surrogates import Boxes, creep_loss_j, mccormick_error
@@ -72,6 +73,20 @@ def build_response(
         halts=halts,
     )
     node_time = np.asarray(profile.nodes.time_s)
+    timing_points = _timing_point_times(request, data.mesh, node_time)
+    dwell_after = np.zeros(data.mesh.n + 1)
+    for node, dwell in zip(halts, sol.dwell_s, strict=True):
+        dwell_after[node] += dwell
+    advice_ctx = AdviceContext(
+        motor_off=data.mesh.motor_off,
+        gradient_permille=data.mesh.gradient_permille,
+        dwell_after_s=dwell_after,
+        timing_nodes=tuple(
+            data.mesh.node_at(p.position_m)
+            for p in timing_points
+            if p.slack_s is not None and p.slack_s < TIMING_POINT_BAND_S
+        ),
+    )
     return PlanResponse(
         plan_id=plan_id or uuid.uuid4().hex,
         status=PlanStatus(sol.status),
@@ -88,9 +103,9 @@ def build_response(
         segments=data.mesh.n,
         profile=profile,
         stops=_stop_times(request, data, sol, node_time),
-        timing_points=_timing_point_times(request, data.mesh, node_time),
+        timing_points=timing_points,
         legs=_legs(data, sol, seg_e),
-        advice=advice_from_profile(profile),
+        advice=build_advice(profile, advice_ctx, request.advice_options.min_duration_s),
         bounds=[
             ModeBounds(
                 rail_condition=box.condition,

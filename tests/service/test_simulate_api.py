@@ -440,3 +440,21 @@ def test_cli_simulate_plot_writes_a_png(tmp_path: Path) -> None:
     png = tmp_path / "run.png"
     assert main(["simulate", str(request), "--plot", str(png)]) == 0
     assert png.read_bytes().startswith(b"\x89PNG\r\n\x1a\n")
+
+
+def test_follow_the_advice_of_a_journey(client: TestClient) -> None:
+    """A driver holding each merged advice line's regime stops at the stop and keeps the limits."""
+    body = _journey()
+    body["advice_options"] = {"min_duration_s": 20.0}
+    planned = client.post("/plan", json=body)
+    assert planned.status_code == 200, planned.text
+    plan = PlanResponse.model_validate_json(planned.content)
+    durations = [a.end_time_s - a.start_time_s for a in plan.advice]
+    assert sorted(durations)[1] >= 20.0 - 0.05  # the final braking to rest alone may be shorter
+    by_plan = _simulate(client, {"plan_id": plan.plan_id})
+    by_advice = _simulate(client, {"plan_id": plan.plan_id, "follow": "advice"})
+    assert by_advice.series.speed_mps != by_plan.series.speed_mps
+    assert by_advice.reached_end and abs(by_advice.delay_s) < 5.0
+    assert by_advice.max_overspeed_mps <= max(0.03, by_plan.max_overspeed_mps + 0.005)
+    assert [s.name for s in by_advice.stops] == [s.name for s in plan.stops]
+    assert all(abs(s.stop_error_m) < STOP_TOLERANCE_M for s in by_advice.stops)

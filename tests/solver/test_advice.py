@@ -1,0 +1,132 @@
+"""Driver advice: lines no shorter than the minimum, with times and reasons, that a driver
+following them in closed loop keeps every limit with (the 100 km wet example and a journey)."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+
+from schemas.plan import AdviceOptions, AdviceReason, PlanRequest, PlanResponse, Regime
+from service.examples import EXAMPLES_DIR
+from solver.advice import HOLD_BAND_KMH, STANDSTILL_MPS, advice_run_of, advice_segments
+from solver.planner import plan
+from solver.simulate import simulate
+
+OVERSPEED_MPS = 0.03
+"""Overspeed the closed loop may show (0.1 km/h): the driver's PI lags the plan by millimetres
+per second on the grades, following the plan itself as much as its advice."""
+
+
+def _request(name: str, min_duration_s: float | None = None) -> PlanRequest:
+    request = PlanRequest.model_validate_json((EXAMPLES_DIR / name).read_text())
+    if min_duration_s is None:
+        return request
+    return request.model_copy(
+        update={"advice_options": AdviceOptions(min_duration_s=min_duration_s)}
+    )
+
+
+@pytest.fixture(scope="module", params=["line_100km_wet.json", "journey_regional_60km.json"])
+def example(request: pytest.FixtureRequest) -> tuple[PlanRequest, PlanResponse]:
+    req = _request(request.param)
+    return req, plan(req).response
+
+
+def _durations(response: PlanResponse) -> np.ndarray:
+    return np.array([a.end_time_s - a.start_time_s for a in response.advice])
+
+
+def _to_rest(response: PlanResponse, k: int) -> bool:
+    line = response.advice[k]
+    nodes = response.profile.nodes
+    end = int(np.argmin(np.abs(np.asarray(nodes.position_m) - line.end_m)))
+    return line.regime is Regime.brake and nodes.speed_mps[end] < STANDSTILL_MPS
+
+
+def test_no_line_under_the_minimum_but_the_braking_to_a_stop(example) -> None:
+    request, response = example
+    shortest = request.advice_options.min_duration_s
+    for k, duration in enumerate(_durations(response)):
+        assert duration >= shortest - 0.05 or _to_rest(response, k), response.advice[k]
+
+
+def test_lines_tile_the_run_in_time_and_distance(example) -> None:
+    _, response = example
+    advice = response.advice
+    nodes = response.profile.nodes
+    assert advice[0].start_m == nodes.position_m[0] and advice[-1].end_m == nodes.position_m[-1]
+    assert advice[0].start_time_s == 0.0
+    assert advice[-1].end_time_s == pytest.approx(response.running_time_s, abs=0.05)
+    departures = {round(s.departure_s, 1) for s in response.stops}
+    for a, b in itertools.pairwise(advice):
+        assert a.end_m == b.start_m and a.end_m > a.start_m
+        # Contiguous in time but at a stop, where the next line starts at the departure.
+        assert b.start_time_s == a.end_time_s or b.start_time_s in departures
+        assert a.regime is not b.regime or b.start_time_s in departures
+    for stop in response.stops:
+        assert any(abs(a.start_m - stop.position_m) < 1 for a in advice), stop.name
+
+
+def test_every_line_says_why_and_brakes_say_the_regen_share(example) -> None:
+    _, response = example
+    for line in response.advice:
+        assert isinstance(line.reason, AdviceReason)
+        if line.regime is Regime.brake:
+            assert line.regen_share is not None and 0 <= line.regen_share <= 1
+        if line.regime in (Regime.traction, Regime.coast):
+            assert line.regen_share is None
+    last = response.advice[-1]
+    assert last.regime is Regime.brake and last.reason is AdviceReason.stop
+    # The last metres to a standstill blend in the pneumatic brake.
+    assert last.regen_share is not None and last.regen_share < 1
+
+
+def test_holding_speed_is_cruise_not_traction(example) -> None:
+    _, response = example
+    nodes = response.profile.nodes
+    x = np.asarray(nodes.position_m)
+    kmh = 3.6 * np.asarray(nodes.speed_mps)
+    for line in response.advice:
+        if line.regime is Regime.traction:
+            a, b = np.argmin(np.abs(x - line.start_m)), np.argmin(np.abs(x - line.end_m))
+            assert abs(kmh[b] - kmh[a]) >= HOLD_BAND_KMH, line
+
+
+def test_merging_never_hides_a_brake(example) -> None:
+    _, response = example
+    advised = advice_segments(response)
+    planned = response.profile.segments.regime
+    hidden = [i for i, r in enumerate(planned) if r is Regime.brake and advised[i] is not r]
+    assert hidden == []
+
+
+def test_fewer_lines_than_the_plan_has_regime_changes() -> None:
+    request = _request("line_100km_wet.json")
+    merged = plan(request).response
+    raw = plan(_request("line_100km_wet.json", min_duration_s=0.0)).response
+    assert len(merged.advice) < len(raw.advice)
+    assert min(_durations(raw)) < 10.0  # the unmerged advice has the short lines of the issue
+    longer = plan(_request("line_100km_wet.json", min_duration_s=30.0)).response
+    assert len(longer.advice) < len(merged.advice)
+    for k, duration in enumerate(_durations(longer)):
+        assert duration >= 30.0 - 0.05 or _to_rest(longer, k)
+
+
+def test_following_the_merged_advice_keeps_every_limit(example) -> None:
+    request, response = example
+    advised = advice_run_of(request, response)
+    changed = np.abs(
+        np.asarray(advised.profile.nodes.speed_mps) - np.asarray(response.profile.nodes.speed_mps)
+    )
+    assert changed.max() > 0.05  # merged lines are run by their regime, not as planned
+    by_plan = simulate(request, response)
+    by_advice = simulate(request, advised)
+    assert by_advice.reached_end
+    assert by_advice.max_overspeed_mps <= max(OVERSPEED_MPS, by_plan.max_overspeed_mps + 0.005)
+    assert abs(by_advice.delay_s) < 5.0
+    assert by_advice.end_stop_error_m is not None and abs(by_advice.end_stop_error_m) < 1.0
+    assert [s.name for s in by_advice.stops] == [s.name for s in response.stops]
+    for stop in by_advice.stops:
+        assert abs(stop.stop_error_m) < 1.0
