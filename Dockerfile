@@ -7,8 +7,9 @@ COPY pyproject.toml README.md requirements.lock ./
 COPY schemas schemas
 COPY solver solver
 COPY service service
-# A regular install at the locked versions: the bundled examples travel as package data.
-RUN python -m venv /opt/venv && /opt/venv/bin/pip install -c requirements.lock .
+# A regular install at the locked versions: the bundled examples and the plan page travel as
+# package data, the page's chart library with the view extra.
+RUN python -m venv /opt/venv && /opt/venv/bin/pip install -c requirements.lock ".[view]"
 
 FROM python:3.11-slim
 ENV PATH=/opt/venv/bin:$PATH \

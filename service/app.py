@@ -18,7 +18,7 @@ from service.logs import REQUEST_ID_HEADER, AccessLogMiddleware, configure_loggi
 from service.metrics import MetricsMiddleware, ServiceMetrics
 from service.openapi import service_openapi
 from service.problems import install_problem_handlers
-from service.routes import ops, plan, replan, simulate
+from service.routes import ops, plan, replan, simulate, view
 from service.runtime import Runtime
 from service.settings import Settings, get_settings
 from solver.response import SERVICE_VERSION
@@ -52,8 +52,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         generate_unique_id_function=_operation_id,
     )
     app.state.settings = settings
-    for module in (plan, replan, simulate, ops):
+    for module in (plan, view, replan, simulate, ops):
         app.include_router(module.router)
+    app.include_router(view.pages)
     install_problem_handlers(app)
     app.add_middleware(
         BodyLimitMiddleware,

@@ -431,6 +431,7 @@ def test_openapi_documents_every_problem(app: FastAPI) -> None:
         "replan",
         "simulate",
         "stored_plan",
+        "plan_route",
         "health",
         "ready",
         "metrics",
