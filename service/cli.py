@@ -200,8 +200,9 @@ def _cmd_plan(args: argparse.Namespace) -> int:
         _write_text(Path(args.output), response.model_dump_json(indent=2) + "\n")
     if args.plot:
         from service.plot import plot_plan
+        from solver.view import route_view
 
-        plot_plan(response, Path(args.plot))
+        plot_plan(response, Path(args.plot), route_view(request, response), creep=args.plot_creep)
     if not response.checks_passed:
         failed = [c.name for c in response.checks if c.enforced and not c.passed]
         _error(f"the plan fails its checks: {', '.join(failed)}")
@@ -414,6 +415,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("-o", "--output", metavar="RESPONSE.json", help="write the PlanResponse JSON")
     p.add_argument("--plot", metavar="PLOT.png", help="write a figure (needs the plot extra)")
+    p.add_argument(
+        "--plot-creep", action="store_true", help="add the creep speed panel to the figure"
+    )
     p.add_argument(
         "--backend",
         choices=[b.value for b in Backend],

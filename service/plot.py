@@ -1,4 +1,4 @@
-"""Figures of a plan or of its closed-loop run: speed, creep and forces along the line."""
+"""Figures of a plan (the plan page's panels) or of its closed-loop run, along the line."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ from typing import Any
 from schemas.line import RailConditionSpan
 from schemas.plan import PlanResponse
 from schemas.simulate import SimulateResponse
+from schemas.view import RouteView
 
 PLOT_EXTRA_HINT = "install the plot extra: pip install -e '.[plot]'"
 
@@ -70,82 +71,228 @@ def _steps(
     return xs, ys
 
 
-def plot_plan(response: PlanResponse, path: str | Path) -> None:
+REGIME_COLOURS = {
+    "traction": "#ffb45c",
+    "cruise": "#6fdc8c",
+    "coast": "#8fc1ff",
+    "brake": "#ff6b5e",
+}
+"""The regime bands, as the plan page draws them."""
+NEUTRAL_COLOUR = "#9e9e9e"
+MOTOR_HEADROOM = 1.15
+"""The force axis reaches this multiple of the largest motor force (the dry adhesion limit, about
+2.5 times the motor's, would squeeze it)."""
+
+
+def _time_ticks(nodes: Any) -> tuple[list[float], list[str]]:
+    """Positions (km) where the plan's clock passes round minutes, and their labels."""
+    t, x = nodes.time_s, nodes.position_m
+    total = t[-1] - t[0]
+    every = next((s for s in (60, 120, 300, 600, 900, 1800, 3600) if total / s <= 12), 7200)
+    ticks, labels = [], []
+    k = 0
+    s = every * -(-t[0] // every)
+    while s <= t[-1]:
+        while t[k] < s:
+            k += 1
+        ticks.append(x[k] / 1e3)
+        labels.append(f"{int(s // 60)}:{int(s % 60):02d}")
+        s += every
+    return ticks, labels
+
+
+def plot_plan(
+    response: PlanResponse,
+    path: str | Path,
+    route: RouteView | None = None,
+    *,
+    creep: bool = False,
+) -> None:
     """Write a figure of the plan to `path` (format from the suffix, e.g. .png or .svg).
 
-    Axes share the position (km): speed, limit and wheel speed (km/h); creep speed from the true
-    law and in the model (m/s); motor force, adhesion force and ±adhesion limit (kN). Non-dry rail
-    stretches are shaded on every axis.
+    The panels of the plan page, sharing the position (km): speed, the limit under the train and
+    the line's limit at the head (km/h) over the advice's regime bands, with the plan's clock on
+    the top axis, stops and timing points; gradient (‰) and altitude (m) when `route` is given;
+    motor, rail and pneumatic brake force with ±the adhesion limit (kN), the axis scaled to the
+    motor; with `creep`, the creep speed from the true law and in the model (m/s). Non-dry rail
+    and neutral sections are shaded on every panel.
     """
     try:
         from matplotlib.backends.backend_agg import FigureCanvasAgg
         from matplotlib.figure import Figure
+        from matplotlib.patches import Patch
     except ImportError as exc:
         raise RuntimeError(PLOT_EXTRA_HINT) from exc
 
     nodes = response.profile.nodes
     seg = response.profile.segments
     x_nodes = [p / 1e3 for p in nodes.position_m]
-
     stretches = _stretches(response)
+    neutral = [(s.start_m, s.end_m) for s in route.neutral_sections] if route else []
 
     def steps(
         values: Sequence[float | None], scale: float = 1.0
     ) -> tuple[list[float], list[float]]:
         return _steps(seg.start_m, seg.end_m, values, scale)
 
-    fig = Figure(figsize=(12, 9), layout="constrained")
+    rows = ["speed", *(["gradient"] if route else []), "force", *(["creep"] if creep else [])]
+    heights = {"speed": 4, "gradient": 1.6, "force": 2.6, "creep": 1.8}
+    fig = Figure(figsize=(13, 2.2 + 1.55 * sum(heights[r] for r in rows)), layout="constrained")
     FigureCanvasAgg(fig)
-    ax_v, ax_c, ax_f = fig.subplots(3, 1, sharex=True, height_ratios=[3, 2, 3])
+    axes = fig.subplots(len(rows), 1, sharex=True, height_ratios=[heights[r] for r in rows])
+    ax = dict(zip(rows, axes if len(rows) > 1 else [axes], strict=True))
 
+    ax_v = ax["speed"]
+    for line in response.advice:
+        ax_v.axvspan(
+            line.start_m / 1e3,
+            line.end_m / 1e3,
+            ymin=0,
+            ymax=0.07,
+            color=REGIME_COLOURS[line.regime.value],
+            lw=0,
+            zorder=1,
+        )
+        ax_v.axvspan(
+            line.start_m / 1e3,
+            line.end_m / 1e3,
+            color=REGIME_COLOURS[line.regime.value],
+            alpha=0.16,
+            lw=0,
+            zorder=0,
+        )
     limit_kmh = [3.6 * v for v in nodes.speed_limit_mps]
-    ax_v.plot(x_nodes, limit_kmh, color="#c0392b", lw=1.2, label="speed limit")
+    ax_v.step(x_nodes, limit_kmh, where="post", color="#c0392b", lw=1.4, label="limit (train)")
+    if route is not None:
+        ax_v.plot(
+            *steps(route.line_limit_kmh),
+            color="#e67e73",
+            lw=1.0,
+            ls=":",
+            label="line limit (head)",
+        )
     speed_kmh = [3.6 * v for v in nodes.speed_mps]
-    ax_v.plot(x_nodes, speed_kmh, color="#1f4e79", lw=1.6, label="speed")
-    # Rim speed varies with the train's speed inside a segment: drawn through the mid-points.
-    x_mid = [(a + b) / 2e3 for a, b in zip(seg.start_m, seg.end_m, strict=True)]
-    rim_kmh = [float("nan") if v is None else 3.6 * v for v in seg.wheel_speed_mps]
-    ax_v.plot(x_mid, rim_kmh, color="#e67e22", lw=0.9, ls="--", label="wheel rim speed")
+    ax_v.plot(x_nodes, speed_kmh, color="#0b3d91", lw=2.0, label="speed", zorder=3)
+    top = 1.12 * max(max(limit_kmh), max(speed_kmh))
+    for stop in response.stops:
+        ax_v.plot([stop.position_m / 1e3], [0.08 * top], "s", color="#2c3e50", ms=6, zorder=4)
+        ax_v.annotate(
+            f"{stop.name}\n{stop.arrival_s / 60:.1f}–{stop.departure_s / 60:.1f} min",
+            (stop.position_m / 1e3, 0.86 * top),
+            xytext=(4, 0),
+            textcoords="offset points",
+            fontsize=8,
+            va="top",
+        )
+        ax_v.axvline(stop.position_m / 1e3, color="#2c3e50", lw=0.8, ls=":", zorder=2)
+    for point in response.timing_points:
+        ax_v.axvline(point.position_m / 1e3, color="#f39c12", lw=1.2, ls="--", zorder=2)
+        window = "–".join(
+            f"{t / 60:.1f}" for t in (point.earliest_s, point.latest_s) if t is not None
+        )
+        ax_v.annotate(
+            f"{point.name}\n{point.time_s / 60:.1f} min"
+            + (f" (window {window})" if window else ""),
+            (point.position_m / 1e3, 0.95 * top),
+            xytext=(4, -4),
+            textcoords="offset points",
+            fontsize=8,
+            va="top",
+        )
     ax_v.set_ylabel("speed (km/h)")
-    ax_v.set_ylim(bottom=0)
+    ax_v.set_ylim(0, top)
+    clock = ax_v.twiny()
+    clock.set_xlim(x_nodes[0], x_nodes[-1])
+    ticks, labels = _time_ticks(nodes)
+    clock.set_xticks(ticks, labels, fontsize=8)
+    clock.set_xlabel("planned time (min:s)", fontsize=9)
 
-    ax_c.plot(*steps(seg.creep_speed_mps), color="#8e44ad", lw=1.2, label="creep speed, true law")
-    ax_c.plot(
-        *steps(seg.creep_speed_model_mps),
-        color="#16a085",
+    if route is not None:
+        ax_g = ax["gradient"]
+        ax_g.plot(*steps(route.gradient_permille), color="#6d4c41", lw=1.3, label="gradient")
+        ax_g.axhline(0, color="0.5", lw=0.6)
+        ax_g.set_ylabel("gradient (‰)")
+        ax_h = ax_g.twinx()
+        ax_h.plot(x_nodes, route.altitude_m, color="#a1887f", lw=1.0, ls="--", label="altitude")
+        ax_h.set_ylabel("altitude (m)")
+        ax_g.legend(
+            handles=[*ax_g.get_lines()[:1], *ax_h.get_lines()],
+            loc="upper right",
+            fontsize=8,
+            ncols=2,
+            framealpha=0.85,
+        )
+
+    ax_f = ax["force"]
+    ax_f.plot(*steps(seg.motor_force_n, 1e-3), color="#d35400", lw=1.4, label="motor force")
+    ax_f.plot(
+        *steps(seg.adhesion_force_n, 1e-3), color="#8e44ad", lw=1.0, ls="--", label="rail force"
+    )
+    ax_f.plot(
+        *steps(seg.mechanical_brake_force_n, 1e-3),
+        color="#7f8c8d",
         lw=1.0,
-        ls="--",
-        label="creep speed, model",
-    )
-    ax_c.axhline(0, color="0.5", lw=0.6)
-    ax_c.set_ylabel("creep speed (m/s)")
-
-    ax_f.plot(*steps(seg.motor_force_n, 1e-3), color="#1f4e79", lw=1.2, label="motor force")
-    ax_f.plot(
-        *steps(seg.adhesion_force_n, 1e-3), color="#27ae60", lw=1.0, ls="--", label="adhesion force"
+        ls="-.",
+        label="pneumatic brake",
     )
     ax_f.plot(
-        *steps(seg.adhesion_limit_n, 1e-3), color="#c0392b", lw=0.9, ls=":", label="±adhesion limit"
+        *steps(seg.adhesion_limit_n, 1e-3), color="#2c7fb8", lw=1.0, ls=":", label="±adhesion limit"
     )
-    ax_f.plot(*steps(seg.adhesion_limit_n, -1e-3), color="#c0392b", lw=0.9, ls=":")
+    ax_f.plot(*steps(seg.adhesion_limit_n, -1e-3), color="#2c7fb8", lw=1.0, ls=":")
     ax_f.axhline(0, color="0.5", lw=0.6)
+    motor_kn = max(1.0, *(abs(f) / 1e3 for f in seg.motor_force_n))
+    ax_f.set_ylim(-MOTOR_HEADROOM * motor_kn, MOTOR_HEADROOM * motor_kn)
     ax_f.set_ylabel("force at the rail (kN)")
-    ax_f.set_xlabel("position (km)")
-    ax_f.set_xlim(x_nodes[0], x_nodes[-1])
 
-    # The speed panel is empty near 0 km/h away from the stops; the others place their own.
-    for ax, loc in ((ax_v, "lower center"), (ax_c, "best"), (ax_f, "best")):
-        _shade(ax, stretches)
-        ax.grid(True, lw=0.4, alpha=0.6)
-        ax.legend(loc=loc, fontsize=8, ncols=2, framealpha=0.85)
+    if creep:
+        ax_c = ax["creep"]
+        ax_c.plot(
+            *steps(seg.creep_speed_mps), color="#8e44ad", lw=1.2, label="creep speed, true law"
+        )
+        ax_c.plot(
+            *steps(seg.creep_speed_model_mps),
+            color="#16a085",
+            lw=1.0,
+            ls="--",
+            label="creep speed, model",
+        )
+        ax_c.axhline(0, color="0.5", lw=0.6)
+        ax_c.set_ylabel("creep speed (m/s)")
+
+    axes_list = list(ax.values())
+    axes_list[-1].set_xlabel("position (km)")
+    axes_list[-1].set_xlim(x_nodes[0], x_nodes[-1])
+    for name, a in ax.items():
+        _shade(a, stretches)
+        for start, end in neutral:
+            a.axvspan(start / 1e3, end / 1e3, color=NEUTRAL_COLOUR, alpha=0.35, lw=0, zorder=0)
+        a.grid(True, lw=0.4, alpha=0.6)
+        if name == "speed":
+            bands = [Patch(color=c, label=r) for r, c in REGIME_COLOURS.items()]
+            shaded = list(a.get_legend_handles_labels()[0])
+            a.legend(
+                handles=[*shaded, *bands]
+                + (
+                    [Patch(color=NEUTRAL_COLOUR, alpha=0.35, label="neutral section")]
+                    if neutral
+                    else []
+                ),
+                loc="lower center",
+                bbox_to_anchor=(0.5, 0.1),
+                fontsize=8,
+                ncols=5,
+                framealpha=0.85,
+            )
+        elif name != "gradient":
+            a.legend(loc="upper right", fontsize=8, ncols=4, framealpha=0.85)
 
     fig.suptitle(
         f"{response.energy_kwh:.1f} kWh net ({response.traction_energy_kwh:.1f} traction, "
         f"{response.regenerated_energy_kwh:.1f} regenerated) · running time "
-        f"{response.running_time_s:.0f} s · model {response.model.value} "
-        f"({response.accuracy.value}) · {response.segments} segments"
+        f"{response.running_time_s:.0f} s · {len(response.advice)} advice lines · model "
+        f"{response.model.value} ({response.accuracy.value}) · {response.segments} segments"
     )
-    fig.savefig(Path(path), dpi=120)
+    fig.savefig(Path(path), dpi=110)
 
 
 def plot_simulation(
