@@ -147,15 +147,24 @@ function planAt(x) {
 
 // --- the chart -----------------------------------------------------------------------------
 
-function bands(plan, route) {
-  const shapes = [];
-  for (const line of plan.advice) {
-    shapes.push({
-      type: "rect", xref: "x", yref: "y domain", x0: line.start_m / 1000, x1: line.end_m / 1000,
-      y0: 0, y1: 1, fillcolor: REGIME_COLOURS[line.regime], line: { width: 0 }, layer: "below",
-    });
+function band(line, from) {
+  return {
+    type: "rect", xref: "x", yref: "y domain", x0: Math.max(line.start_m, from) / 1000,
+    x1: line.end_m / 1000, y0: 0, y1: 1, fillcolor: REGIME_COLOURS[line.regime],
+    line: { width: 0 }, layer: "below",
+  };
+}
+
+/** The regime bands (the plan's up to a re-plan, the re-plan's after), wet rail, neutral. */
+function bands() {
+  const { plan, replan, route } = state;
+  const from = replan ? replan.profile.nodes.position_m[0] : Infinity;
+  const shapes = plan.advice.filter((a) => a.start_m < from).map((a) => band(a, -Infinity));
+  if (replan) {
+    shapes.forEach((s) => { s.x1 = Math.min(s.x1, from / 1000); });
+    shapes.push(...replan.advice.map((a) => band(a, from)));
   }
-  for (const span of route.rail_conditions) {
+  for (const span of (state.replanRoute || route).rail_conditions) {
     if (span.condition === "dry") continue;
     shapes.push({
       type: "rect", xref: "x", yref: "paper", x0: span.start_m / 1000, x1: span.end_m / 1000,
@@ -187,49 +196,53 @@ function timeTicks(plan) {
   return { vals, text };
 }
 
-function traces(plan, route, tag, faint) {
+/** A plan's own curves: speed, time, limit, forces and the adhesion limit, energy. */
+function planTraces(plan, tag, faint) {
   const nodes = plan.profile.nodes;
   const seg = plan.profile.segments;
   const xs = nodes.position_m.map((x) => x / 1000);
   const width = faint ? 1 : 2;
   const dash = faint ? "dot" : "solid";
+  const grey = (colour) => (faint ? "#8a96a3" : colour);
   const out = [
     { name: `speed${tag}`, x: xs, y: nodes.speed_mps.map((v) => v * 3.6), yaxis: "y",
-      line: { color: faint ? "#7a8896" : "#0b3d91", width, dash } },
+      line: { color: grey("#0b3d91"), width, dash } },
+    { name: `limit (train length)${tag}`, x: xs, y: nodes.speed_limit_mps.map((v) => v * 3.6),
+      yaxis: "y", line: { color: faint ? "#d5a6a0" : "#c0392b", width: 1.5, shape: "hv", dash } },
     { name: `time${tag}`, x: xs, y: nodes.time_s.map((t) => t / 60), yaxis: "y2",
-      line: { color: faint ? "#7a8896" : "#0b3d91", width, dash } },
-  ];
-  const motor = steps(seg, seg.motor_force_n, 1e-3);
-  const rail = steps(seg, seg.adhesion_force_n, 1e-3);
-  const brake = steps(seg, seg.mechanical_brake_force_n, 1e-3);
-  out.push(
-    { name: `motor force${tag}`, ...motor, yaxis: "y4",
-      line: { color: faint ? "#7a8896" : "#d35400", width, dash } },
-    { name: `rail force${tag}`, ...rail, yaxis: "y4",
-      line: { color: faint ? "#9aa5b1" : "#8e44ad", width: 1, dash } },
-    { name: `pneumatic brake${tag}`, ...brake, yaxis: "y4",
-      line: { color: faint ? "#9aa5b1" : "#7f8c8d", width: 1, dash } },
+      line: { color: grey("#0b3d91"), width, dash } },
+    { name: `motor force${tag}`, ...steps(seg, seg.motor_force_n, 1e-3), yaxis: "y4",
+      line: { color: grey("#d35400"), width, dash } },
+    { name: `rail force${tag}`, ...steps(seg, seg.adhesion_force_n, 1e-3), yaxis: "y4",
+      line: { color: grey("#8e44ad"), width: 1, dash } },
+    { name: `pneumatic brake${tag}`, ...steps(seg, seg.mechanical_brake_force_n, 1e-3),
+      yaxis: "y4", line: { color: grey("#7f8c8d"), width: 1, dash } },
     { name: `energy${tag}`, x: xs, y: cumulativeEnergy(plan), yaxis: "y5",
-      line: { color: faint ? "#7a8896" : "#16a085", width, dash } },
-  );
+      line: { color: grey("#16a085"), width, dash } },
+  ];
   if (!faint) {
     const limit = steps(seg, seg.adhesion_limit_n, 1e-3);
     out.push(
-      { name: "adhesion limit", ...limit, yaxis: "y4",
+      { name: `adhesion limit${tag}`, ...limit, yaxis: "y4",
         line: { color: "#2c7fb8", width: 1, dash: "dash" } },
-      { name: "−adhesion limit", x: limit.x, y: limit.y.map((f) => -f), yaxis: "y4",
+      { name: `−adhesion limit${tag}`, x: limit.x, y: limit.y.map((f) => -f), yaxis: "y4",
         showlegend: false, line: { color: "#2c7fb8", width: 1, dash: "dash" } },
-      { name: "limit (train length)", x: xs, y: nodes.speed_limit_mps.map((v) => v * 3.6),
-        yaxis: "y", line: { color: "#c0392b", width: 1.5, shape: "hv" } },
-      { name: "line limit (head)", ...steps(seg, route.line_limit_kmh, 1), yaxis: "y",
-        line: { color: "#e67e73", width: 1, dash: "dot" } },
-      { name: "gradient ‰", ...steps(seg, route.gradient_permille, 1), yaxis: "y3",
-        line: { color: "#6d4c41", width: 1.5 } },
-      { name: "altitude m", x: xs, y: route.altitude_m, yaxis: "y6",
-        line: { color: "#a1887f", width: 1, dash: "dot" } },
     );
   }
   return out;
+}
+
+/** The line's curves: its limit at the head, the gradient under the train, the altitude. */
+function lineTraces(plan, route) {
+  const seg = plan.profile.segments;
+  return [
+    { name: "line limit (head)", ...steps(seg, route.line_limit_kmh, 1), yaxis: "y",
+      line: { color: "#e67e73", width: 1, dash: "dot" } },
+    { name: "gradient ‰", ...steps(seg, route.gradient_permille, 1), yaxis: "y3",
+      line: { color: "#6d4c41", width: 1.5 } },
+    { name: "altitude m", x: plan.profile.nodes.position_m.map((x) => x / 1000),
+      y: route.altitude_m, yaxis: "y6", line: { color: "#a1887f", width: 1, dash: "dot" } },
+  ];
 }
 
 function journeyTraces(route) {
@@ -262,8 +275,8 @@ function journeyTraces(route) {
 }
 
 /** The force axis scaled to the motor (the dry adhesion limit would squeeze it). */
-function forceRange(plan) {
-  const top = Math.max(1, ...plan.profile.segments.motor_force_n.map(Math.abs));
+function forceRange(plans) {
+  const top = Math.max(1, ...plans.flatMap((p) => p.profile.segments.motor_force_n.map(Math.abs)));
   const kn = (1.15 * top) / 1000;
   return [-kn, kn];
 }
@@ -271,10 +284,10 @@ function forceRange(plan) {
 function draw() {
   const { plan, route } = state;
   const ticks = timeTicks(plan);
-  let data = [...traces(plan, route, "", false)];
-  if (state.replan) data = [...traces(state.replan, state.replanRoute, " (re-plan)", false),
-    ...traces(plan, route, " (plan)", true)];
-  data = [...data, ...journeyTraces(route)];
+  const data = state.replan
+    ? [...planTraces(state.replan, " (re-plan)", false), ...planTraces(plan, " (plan)", true)]
+    : planTraces(plan, "", false);
+  data.push(...lineTraces(plan, route), ...journeyTraces(route));
   data.push({ name: "_time axis", x: [ticks.vals[0] ?? 0], y: [0], xaxis: "x2", yaxis: "y",
     showlegend: false, hoverinfo: "skip", mode: "markers", marker: { opacity: 0 } });
   const shown = state.replan || plan;
@@ -292,9 +305,9 @@ function draw() {
     yaxis2: { domain: [0.46, 0.6], title: { text: "time (min)" } },
     yaxis3: { domain: [0.32, 0.42], title: { text: "gradient (‰)" }, zeroline: true },
     yaxis6: { overlaying: "y3", side: "right", title: { text: "altitude (m)" }, showgrid: false },
-    yaxis4: { domain: [0.12, 0.28], title: { text: "force (kN)" }, range: forceRange(shown) },
+    yaxis4: { domain: [0.12, 0.28], title: { text: "force (kN)" }, range: forceRange([plan, state.replan].filter(Boolean)) },
     yaxis5: { domain: [0, 0.08], title: { text: "energy (kWh)" } },
-    shapes: [...bands(shown, state.replanRoute || route),
+    shapes: [...bands(),
       { type: "line", xref: "x", yref: "paper", x0: state.x / 1000, x1: state.x / 1000, y0: 0,
         y1: 1, line: { color: "#111", width: 2 }, name: "train" }],
   };
