@@ -20,7 +20,14 @@ from typing import Any
 from pydantic import ValidationError
 
 from schemas.line import CurveResistance, RailConditionSpan
-from schemas.plan import Backend, ModelKind, PlanOptions, PlanRequest, PlanResponse
+from schemas.plan import (
+    AdviceOptions,
+    Backend,
+    ModelKind,
+    PlanOptions,
+    PlanRequest,
+    PlanResponse,
+)
 from schemas.simulate import SimulateRequest, SimulateResponse
 from service.examples import EXAMPLES_DIR
 from solver.errors import DataError, NumericalSolverError, ProgramInfeasible, SolverTimeLimitError
@@ -194,6 +201,12 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     if chosen:
         options = request.options.model_dump() | chosen
         request = request.model_copy(update={"options": PlanOptions.model_validate(options)})
+    if args.advice_min_duration_s is not None:
+        try:
+            advice = AdviceOptions(min_duration_s=args.advice_min_duration_s)
+        except ValidationError as exc:
+            raise InputError(f"--advice-min-duration-s: {validation_summary(exc)}") from exc
+        request = request.model_copy(update={"advice_options": advice})
     response = plan(request).response
     print(format_summary(response))
     if args.output:
@@ -417,6 +430,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plot", metavar="PLOT.png", help="write a figure (needs the plot extra)")
     p.add_argument(
         "--plot-creep", action="store_true", help="add the creep speed panel to the figure"
+    )
+    p.add_argument(
+        "--advice-min-duration-s",
+        type=float,
+        metavar="S",
+        help="override advice_options.min_duration_s: the shortest advice line (s, 10)",
     )
     p.add_argument(
         "--backend",

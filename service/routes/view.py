@@ -12,6 +12,7 @@ from typing import Annotated
 from fastapi import APIRouter
 from fastapi import Path as PathParam
 from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, Response
+from pydantic import ValidationError
 
 from schemas.plan import PlanResponse
 from schemas.simulate import PLAN_ID_PATTERN
@@ -26,7 +27,9 @@ from service.problems import (
     UNAUTHORIZED,
     VALIDATION,
     ProblemError,
+    error_field,
     problem_responses,
+    validation_problem,
 )
 from service.routes.plan import request_of
 from service.view import ASSETS, VIEW_DIR
@@ -71,8 +74,20 @@ pages = APIRouter(include_in_schema=False)
 async def plan_route(plan_id: PlanIdParam, runtime: RuntimeDep) -> Response:
     """The stored plan's line on its mesh; `404 …/not-found` when unknown or evicted."""
     record = await runtime.stored(plan_id, fix="plan again with POST /plan")
-    plan = PlanResponse.model_validate_json(record.response_json)
-    view = route_view(request_of(record), plan)
+    request = request_of(record)
+    try:
+        plan = PlanResponse.model_validate_json(record.response_json)
+    except ValidationError:
+        raise validation_problem(
+            [
+                error_field(
+                    ("plan_id",),
+                    f"the stored plan {plan_id!r} was answered by an earlier version of the "
+                    "service and cannot be drawn: plan it again with POST /plan",
+                )
+            ]
+        ) from None
+    view = route_view(request, plan)
     return Response(content=view.model_dump_json(), media_type="application/json")
 
 

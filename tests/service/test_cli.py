@@ -176,3 +176,23 @@ def test_serve_refuses_a_bad_worker_count(
     monkeypatch.setattr(server, "serve", lambda workers: pytest.fail("served"))
     assert main(["serve", "--workers", count]) == 2
     assert "positive whole number" in capsys.readouterr().err
+
+
+def test_the_advice_minimum_from_the_command_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    request = _write(tmp_path / "short.json", _short_request())
+    counts = {}
+    for shortest in ("0", "40"):
+        out = tmp_path / f"plan-{shortest}.json"
+        assert (
+            main(["plan", str(request), "-o", str(out), "--advice-min-duration-s", shortest]) == 0
+        )
+        plan = PlanResponse.model_validate_json(out.read_text())
+        counts[shortest] = len(plan.advice)
+        durations = [a.end_time_s - a.start_time_s for a in plan.advice[:-1]]
+        assert min(durations) >= float(shortest) - 0.05
+        assert f"advice              {len(plan.advice)} lines" in capsys.readouterr().out
+    assert counts["40"] < counts["0"]
+    assert main(["plan", str(request), "--advice-min-duration-s", "-1"]) == 2
+    assert "--advice-min-duration-s: min_duration_s" in capsys.readouterr().err

@@ -3,6 +3,7 @@ package, the bundled examples, and `GET /plans/{plan_id}/route` computed from th
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from collections.abc import Callable
 from importlib import resources
@@ -120,3 +121,20 @@ def test_the_route_follows_the_api_key_rule(
     ok = client.get(f"/plans/{plan_id}/route", headers={"Authorization": "Bearer s3cret"})
     assert ok.status_code == 200
     assert client.get("/view").status_code == 200  # the page holds no data: it stays open
+
+
+def test_a_plan_stored_by_an_earlier_version_is_a_422(
+    app: FastAPI, client: TestClient, journey: tuple[dict[str, Any], dict[str, Any]]
+) -> None:
+    plan, _ = journey
+    store = app.state.runtime.store
+    record = store.get(plan["plan_id"])
+    old = json.loads(record.response_json)
+    for line in old["advice"]:  # advice lines before they carried times and reasons
+        for key in ("start_time_s", "end_time_s", "reason", "regen_share"):
+            del line[key]
+    store.put(
+        dataclasses.replace(record, plan_id="old" + record.plan_id, response_json=json.dumps(old))
+    )
+    problem = assert_problem(client.get(f"/plans/old{plan['plan_id']}/route"), 422, "validation")
+    assert "POST /plan" in problem["detail"] or "POST /plan" in str(problem["errors"])
