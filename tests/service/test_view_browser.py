@@ -295,3 +295,23 @@ def test_a_journey_shows_stops_and_windows_with_names_as_text(
     assert cab.startswith(HOSTILE + " loop in 2.00 km")
     assert "in its window" in cab
     page.close()
+
+
+def test_the_start_page_plans_an_example(browser: Any, server: LiveServer) -> None:
+    page = browser.new_page()
+    page.goto(f"{server.url}/view")
+    page.wait_for_selector("#start:not([hidden])", timeout=20_000)
+    options = page.eval_on_selector_all("#example-select option", "os => os.map(o => o.value)")
+    assert options == sorted(p.name for p in EXAMPLES_DIR.glob("*.json"))
+    page.select_option("#example-select", "short_line.json")
+    page.click("#example-plan")
+    page.wait_for_selector("#key-form:not([hidden])")  # planning needs the key
+    page.fill("#key-input", KEY)
+    with page.expect_response(lambda r: r.url.endswith("/plan") and r.ok) as answer:
+        page.click("#key-form button")
+    plan = answer.value.json()
+    page.wait_for_selector("#status[data-state=ready]", timeout=30_000)
+    assert page.url == f"{server.url}/view/{plan['plan_id']}"
+    assert page.inner_text("#plan-id") == plan["plan_id"]
+    assert len(_traces(page)["speed"]["x"]) == len(plan["profile"]["nodes"]["speed_mps"])
+    page.close()
