@@ -13,6 +13,7 @@ from service.examples import EXAMPLES_DIR
 from solver.advice import HOLD_BAND_KMH, STANDSTILL_MPS, advice_run_of, advice_segments
 from solver.planner import plan
 from solver.simulate import simulate
+from solver.view import route_view
 
 OVERSPEED_MPS = 0.03
 """Overspeed the closed loop may show (0.1 km/h): the driver's PI lags the plan by millimetres
@@ -130,3 +131,47 @@ def test_following_the_merged_advice_keeps_every_limit(example) -> None:
     assert [s.name for s in by_advice.stops] == [s.name for s in response.stops]
     for stop in by_advice.stops:
         assert abs(stop.stop_error_m) < 1.0
+
+
+@pytest.mark.parametrize(
+    "name", ["line_100km_wet.json", "journey_150km.json", "journey_regional_60km.json"]
+)
+def test_every_reason_is_borne_out_by_the_plan(name: str) -> None:
+    request = _request(name)
+    response = plan(request).response
+    seg, nodes = response.profile.segments, response.profile.nodes
+    starts, ends = np.asarray(seg.start_m), np.asarray(seg.end_m)
+    v = np.asarray(nodes.speed_mps)
+    limit = np.asarray(nodes.speed_limit_mps)
+    route = route_view(request, response)
+    for k, line in enumerate(response.advice):
+        inside = (starts >= line.start_m - 1e-6) & (ends <= line.end_m + 1e-6)
+        a, b = np.flatnonzero(inside)[[0, -1]]
+        following = response.advice[k + 1] if k + 1 < len(response.advice) else None
+        if line.reason is AdviceReason.neutral_section:
+            assert any(s.start_m < line.end_m and s.end_m > line.start_m for s in route.motor_off)
+        elif line.reason is AdviceReason.stop:
+            to_rest = [v[b + 1]] + ([following.target_speed_kmh / 3.6] if following else [])
+            assert min(to_rest) < STANDSTILL_MPS, line
+        elif line.reason is AdviceReason.limit_ahead:
+            assert line.regime in (Regime.coast, Regime.brake)
+            assert limit[b + 1 :].size and limit[b + 1 :].min() < v[a], line
+        elif line.reason is AdviceReason.wet_rail:
+            rides = [
+                seg.rail_condition[i] != "dry"
+                and abs(seg.adhesion_force_n[i]) >= 0.97 * seg.adhesion_limit_n[i]
+                for i in range(a, b + 1)
+            ]
+            assert any(rides), line
+        elif line.reason is AdviceReason.speed_limit:
+            assert abs(v[b + 1] - limit[b + 1]) < 2.0 / 3.6, line
+        elif line.reason is AdviceReason.gradient:
+            assert abs(np.mean(route.gradient_permille[a : b + 1])) >= 5.0, line
+    reasons = {line.reason for line in response.advice}
+    assert {AdviceReason.stop, AdviceReason.limit_ahead, AdviceReason.speed_limit} <= reasons
+    expected = {
+        "line_100km_wet.json": {AdviceReason.wet_rail, AdviceReason.gradient},
+        "journey_150km.json": {AdviceReason.neutral_section},
+        "journey_regional_60km.json": set(),
+    }[name]
+    assert expected <= reasons
