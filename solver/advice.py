@@ -1,10 +1,11 @@
 """Driver advice from a solved plan: regime lines a driver can follow, with times and reasons.
 
 The plan's segment regimes are grouped into lines; a traction line that holds its speed is a
-cruise; a line shorter than the minimum duration merges into a neighbour of the same or a more
-cautious regime (traction < cruise < coast < brake), so that merging never adds traction where the
-plan coasted or braked, and a short brake is lengthened backwards (braking earlier and gentler)
-instead of being dropped. Only the braking to a standstill may stay shorter.
+cruise; a line shorter than the minimum duration merges into the neighbour nearest in caution
+among those at least as cautious (traction < cruise < coast < brake), and into the longer one only
+when both are less cautious (a short coast between two traction lines); a short brake is
+lengthened backwards (braking earlier and gentler) instead of being dropped, so no brake the plan
+asks for is ever hidden. Only the braking to a standstill may stay shorter.
 
 `advice_run` turns the advice back into a profile (speeds and forces) a driver following it
 would run, for the closed-loop simulation to check that the advice keeps every limit.
