@@ -12,11 +12,13 @@ import numpy as np
 from schemas.plan import (
     Accuracy,
     AdhesionAccuracy,
+    Advice,
     Leg,
     ModeBounds,
     PlanRequest,
     PlanResponse,
     PlanStatus,
+    Profile,
     StopTime,
     TimingPointTime,
     Timings,
@@ -73,20 +75,6 @@ def build_response(
         halts=halts,
     )
     node_time = np.asarray(profile.nodes.time_s)
-    timing_points = _timing_point_times(request, data.mesh, node_time)
-    dwell_after = np.zeros(data.mesh.n + 1)
-    for node, dwell in zip(halts, sol.dwell_s, strict=True):
-        dwell_after[node] += dwell
-    advice_ctx = AdviceContext(
-        motor_off=data.mesh.motor_off,
-        gradient_permille=data.mesh.gradient_permille,
-        dwell_after_s=dwell_after,
-        timing_nodes=tuple(
-            data.mesh.node_at(p.position_m)
-            for p in timing_points
-            if p.slack_s is not None and p.slack_s < TIMING_POINT_BAND_S
-        ),
-    )
     return PlanResponse(
         plan_id=plan_id or uuid.uuid4().hex,
         status=PlanStatus(sol.status),
@@ -103,9 +91,9 @@ def build_response(
         segments=data.mesh.n,
         profile=profile,
         stops=_stop_times(request, data, sol, node_time),
-        timing_points=timing_points,
+        timing_points=_timing_point_times(request, data.mesh, node_time),
         legs=_legs(data, sol, seg_e),
-        advice=build_advice(profile, advice_ctx, request.advice_options.min_duration_s),
+        advice=_advice(request, data, sol, profile),
         bounds=[
             ModeBounds(
                 rail_condition=box.condition,
@@ -131,6 +119,29 @@ def build_response(
             total=1e3 * (time.perf_counter() - started),
         ),
     )
+
+
+def _advice(
+    request: PlanRequest, data: ProgramData, sol: Solution, profile: Profile
+) -> list[Advice]:
+    """The plan's advice lines, merged to `request.advice_options` (solver.advice)."""
+    mesh = data.mesh
+    dwell_after = np.zeros(mesh.n + 1)
+    for halt, dwell in zip(data.halts, sol.dwell_s, strict=True):
+        dwell_after[halt.node] += dwell
+    node_time = np.asarray(profile.nodes.time_s)
+    binding = [
+        mesh.node_at(p.position_m)
+        for p in _timing_point_times(request, mesh, node_time)
+        if p.slack_s is not None and p.slack_s < TIMING_POINT_BAND_S
+    ]
+    context = AdviceContext(
+        motor_off=mesh.motor_off,
+        gradient_permille=mesh.gradient_permille,
+        dwell_after_s=dwell_after,
+        timing_nodes=tuple(binding),
+    )
+    return build_advice(profile, context, request.advice_options.min_duration_s)
 
 
 def _absolute(request: PlanRequest, t_s: float) -> datetime | None:
