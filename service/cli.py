@@ -110,6 +110,29 @@ def _min_adhesion_margin(response: PlanResponse) -> tuple[float, float, str]:
     return best
 
 
+def _clock(t_s: float) -> str:
+    m, s = divmod(round(t_s), 60)
+    return f"{m}:{s:02d}"
+
+
+def format_advice(response: PlanResponse) -> str:
+    """The advice lines as a table: stretch (km), times (min:s), duration, regime, target, why,
+    regenerative share of the braking."""
+    head = (
+        f"{'from km':>8} {'to km':>7} {'from':>6} {'to':>6} {'s':>6}  {'regime':<9}"
+        f"{'target km/h':>11}  {'why':<16}{'regen':>6}"
+    )
+    rows = [head]
+    for a in response.advice:
+        regen = "" if a.regen_share is None else f"{100 * a.regen_share:.0f} %"
+        rows.append(
+            f"{a.start_m / 1e3:>8.2f} {a.end_m / 1e3:>7.2f} {_clock(a.start_time_s):>6} "
+            f"{_clock(a.end_time_s):>6} {a.end_time_s - a.start_time_s:>6.1f}  "
+            f"{a.regime.value:<9}{a.target_speed_kmh:>11.0f}  {a.reason.value:<16}{regen:>6}"
+        )
+    return "\n".join(row.rstrip() for row in rows)
+
+
 def format_summary(response: PlanResponse) -> str:
     """A short human summary of a plan (kWh, s, m/s, ms)."""
     r = response
@@ -209,6 +232,8 @@ def _cmd_plan(args: argparse.Namespace) -> int:
         request = request.model_copy(update={"advice_options": advice})
     response = plan(request).response
     print(format_summary(response))
+    if args.advice:
+        print(format_advice(response))
     if args.output:
         _write_text(Path(args.output), response.model_dump_json(indent=2) + "\n")
     if args.plot:
@@ -431,6 +456,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--plot-creep", action="store_true", help="add the creep speed panel to the figure"
     )
+    p.add_argument("--advice", action="store_true", help="print the advice lines as a table")
     p.add_argument(
         "--advice-min-duration-s",
         type=float,

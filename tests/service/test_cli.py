@@ -196,3 +196,19 @@ def test_the_advice_minimum_from_the_command_line(
     assert counts["40"] < counts["0"]
     assert main(["plan", str(request), "--advice-min-duration-s", "-1"]) == 2
     assert "--advice-min-duration-s: min_duration_s" in capsys.readouterr().err
+
+
+def test_plan_prints_the_advice_table(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    request = _write(tmp_path / "short.json", _short_request())
+    out = tmp_path / "plan.json"
+    assert main(["plan", str(request), "-o", str(out), "--advice"]) == 0
+    plan = PlanResponse.model_validate_json(out.read_text())
+    printed = capsys.readouterr().out.splitlines()
+    start = next(k for k, line in enumerate(printed) if line.split()[:2] == ["from", "km"])
+    rows = [line.split() for line in printed[start + 1 : start + 1 + len(plan.advice)]]
+    assert len(rows) == len(plan.advice)
+    for row, line in zip(rows, plan.advice, strict=True):
+        assert float(row[0]) == pytest.approx(line.start_m / 1e3, abs=0.005)
+        assert float(row[1]) == pytest.approx(line.end_m / 1e3, abs=0.005)
+        assert float(row[4]) == pytest.approx(line.end_time_s - line.start_time_s, abs=0.05)
+        assert row[5:8] == [line.regime.value, f"{line.target_speed_kmh:.0f}", line.reason.value]
