@@ -4,6 +4,7 @@ The golden test plans the README's example once and compares the summary the CLI
 one the README shows, figure by figure, each within 1.5 units of the last digit the README prints
 (integers exactly). Check values below 1e-3 are solver residuals, not figures: of those only the
 verdict is compared. The timings and the plan id differ from run to run and are not compared.
+The advice table the README lists for the same example is compared line by line the same way.
 """
 
 from __future__ import annotations
@@ -156,3 +157,28 @@ def test_lock_pins_every_declared_requirement_within_its_range() -> None:
             continue
         assert name in pins, f"{name} is not in requirements.lock: regenerate it (README)"
         assert req.specifier.contains(pins[name]), f"{name}=={pins[name]} is not {req.specifier}"
+
+
+def _seconds(clock: str) -> int:
+    minutes, seconds = clock.split(":")
+    return 60 * int(minutes) + int(seconds)
+
+
+def test_plan_lists_the_readme_advice(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    shown = _block_after("--advice` lists them").splitlines()
+    monkeypatch.chdir(tmp_path)
+    assert main(["plan", "--advice"]) == 0
+    printed = capsys.readouterr().out.splitlines()
+    printed = printed[printed.index(shown[0]) :]
+    assert len(printed) == len(shown)
+    for want, got in zip(shown[1:], printed[1:], strict=True):
+        w, g = want.split(), got.split()
+        assert len(w) == len(g) and w[5] == g[5] and w[7] == g[7], (want, got)  # regime, why
+        for k, tolerance in ((0, 0.015), (1, 0.015), (4, 0.15), (6, 1.0)):  # km, s, km/h
+            assert float(g[k]) == pytest.approx(float(w[k]), abs=tolerance), (want, got)
+        for k in (2, 3):  # the clock, rounded to the second
+            assert abs(_seconds(g[k]) - _seconds(w[k])) <= 1, (want, got)
+        if len(w) > 8:  # regen share (%)
+            assert float(g[8]) == pytest.approx(float(w[8]), abs=1.5), (want, got)
