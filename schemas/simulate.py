@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from enum import StrEnum
 from typing import Annotated
 
 from pydantic import Field, model_validator
@@ -10,7 +11,8 @@ from schemas.base import MAX_LIST_LENGTH, NonNegativeFinite, RequestModel, WireM
 from schemas.line import RailConditionSpan, check_rail_conditions
 from schemas.plan import PlanRequest, check_plan_source
 
-PlanId = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[0-9A-Za-z_-]+$")]
+PLAN_ID_PATTERN = r"^[0-9A-Za-z_-]+$"
+PlanId = Annotated[str, Field(min_length=1, max_length=64, pattern=PLAN_ID_PATTERN)]
 CreepSpeed = Annotated[float | None, Field(gt=0, le=20, allow_inf_nan=False)]
 
 
@@ -41,6 +43,14 @@ class AntiSlipOptions(RequestModel):
         return self
 
 
+class Follow(StrEnum):
+    """What the simulated driver follows: the plan's speeds and forces, or its advice lines (a
+    driver holding each line's regime: `solver.advice.advice_run`)."""
+
+    plan = "plan"
+    advice = "advice"
+
+
 class SimulateRequest(RequestModel):
     """Track a plan in time on the actual rail conditions (which may differ from the plan's).
 
@@ -53,6 +63,7 @@ class SimulateRequest(RequestModel):
     rail_conditions: (
         Annotated[list[RailConditionSpan], Field(max_length=MAX_LIST_LENGTH)] | None
     ) = Field(default=None, description="Actual conditions of the whole line; dry elsewhere.")
+    follow: Annotated[Follow, Field(strict=False)] = Follow.plan
     anti_slip: bool = True
     anti_slip_options: AntiSlipOptions = AntiSlipOptions()
     sample_s: Annotated[float, Field(ge=0.1, le=60, allow_inf_nan=False)] = 1.0

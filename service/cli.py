@@ -20,7 +20,14 @@ from typing import Any
 from pydantic import ValidationError
 
 from schemas.line import CurveResistance, RailConditionSpan
-from schemas.plan import Backend, ModelKind, PlanOptions, PlanRequest, PlanResponse
+from schemas.plan import (
+    AdviceOptions,
+    Backend,
+    ModelKind,
+    PlanOptions,
+    PlanRequest,
+    PlanResponse,
+)
 from schemas.simulate import SimulateRequest, SimulateResponse
 from service.examples import EXAMPLES_DIR
 from solver.errors import DataError, NumericalSolverError, ProgramInfeasible, SolverTimeLimitError
@@ -101,6 +108,29 @@ def _min_adhesion_margin(response: PlanResponse) -> tuple[float, float, str]:
             mid = 0.5 * (seg.start_m[k] + seg.end_m[k])
             best = (margin, mid, seg.rail_condition[k].value)
     return best
+
+
+def _clock(t_s: float) -> str:
+    m, s = divmod(round(t_s), 60)
+    return f"{m}:{s:02d}"
+
+
+def format_advice(response: PlanResponse) -> str:
+    """The advice lines as a table: stretch (km), times (min:s), duration, regime, target, why,
+    regenerative share of the braking."""
+    head = (
+        f"{'from km':>8} {'to km':>7} {'from':>6} {'to':>6} {'s':>6}  {'regime':<9}"
+        f"{'target km/h':>11}  {'why':<16}{'regen':>6}"
+    )
+    rows = [head]
+    for a in response.advice:
+        regen = "" if a.regen_share is None else f"{100 * a.regen_share:.0f} %"
+        rows.append(
+            f"{a.start_m / 1e3:>8.2f} {a.end_m / 1e3:>7.2f} {_clock(a.start_time_s):>6} "
+            f"{_clock(a.end_time_s):>6} {a.end_time_s - a.start_time_s:>6.1f}  "
+            f"{a.regime.value:<9}{a.target_speed_kmh:>11.0f}  {a.reason.value:<16}{regen:>6}"
+        )
+    return "\n".join(row.rstrip() for row in rows)
 
 
 def format_summary(response: PlanResponse) -> str:
@@ -194,14 +224,23 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     if chosen:
         options = request.options.model_dump() | chosen
         request = request.model_copy(update={"options": PlanOptions.model_validate(options)})
+    if args.advice_min_duration_s is not None:
+        try:
+            advice = AdviceOptions(min_duration_s=args.advice_min_duration_s)
+        except ValidationError as exc:
+            raise InputError(f"--advice-min-duration-s: {validation_summary(exc)}") from exc
+        request = request.model_copy(update={"advice_options": advice})
     response = plan(request).response
     print(format_summary(response))
+    if args.advice:
+        print(format_advice(response))
     if args.output:
         _write_text(Path(args.output), response.model_dump_json(indent=2) + "\n")
     if args.plot:
         from service.plot import plot_plan
+        from solver.view import route_view
 
-        plot_plan(response, Path(args.plot))
+        plot_plan(response, Path(args.plot), route_view(request, response), creep=args.plot_creep)
     if not response.checks_passed:
         failed = [c.name for c in response.checks if c.enforced and not c.passed]
         _error(f"the plan fails its checks: {', '.join(failed)}")
@@ -307,6 +346,10 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         from solver.planner import plan
 
         planned = plan(request).response
+    if args.follow_advice:
+        from solver.advice import advice_run_of
+
+        planned = advice_run_of(request, planned)
     try:
         response = simulate(
             request, planned, rail, anti_slip=not args.no_anti_slip, sample_s=body.sample_s
@@ -411,6 +454,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", metavar="RESPONSE.json", help="write the PlanResponse JSON")
     p.add_argument("--plot", metavar="PLOT.png", help="write a figure (needs the plot extra)")
     p.add_argument(
+        "--plot-creep", action="store_true", help="add the creep speed panel to the figure"
+    )
+    p.add_argument("--advice", action="store_true", help="print the advice lines as a table")
+    p.add_argument(
+        "--advice-min-duration-s",
+        type=float,
+        metavar="S",
+        help="override advice_options.min_duration_s: the shortest advice line (s, 10)",
+    )
+    p.add_argument(
         "--backend",
         choices=[b.value for b in Backend],
         help="override options.backend: direct (default) or cvxpy",
@@ -436,6 +489,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--no-anti-slip", action="store_true", help="run without the anti-slip controller"
+    )
+    p.add_argument(
+        "--follow-advice",
+        action="store_true",
+        help="the driver holds each advice line's regime instead of the plan's forces",
     )
     p.add_argument(
         "--sample-s", type=float, default=1.0, metavar="S", help="series sample period (s, 1)"

@@ -12,19 +12,22 @@ import numpy as np
 from schemas.plan import (
     Accuracy,
     AdhesionAccuracy,
+    Advice,
     Leg,
     ModeBounds,
     PlanRequest,
     PlanResponse,
     PlanStatus,
+    Profile,
     StopTime,
     TimingPointTime,
     Timings,
     WheelsetForm,
 )
+from solver.advice import TIMING_POINT_BAND_S, AdviceContext, build_advice
 from solver.mesh import Mesh
 from solver.problem import AdhesionSetup, ProgramData
-from solver.profiles import advice_from_profile, build_profile
+from solver.profiles import build_profile
 from solver.program import check_plan
 from solver.solution import Solution
 from solver.surrogates import Boxes, creep_loss_j, mccormick_error
@@ -94,7 +97,7 @@ def build_response(
         stops=_stop_times(request, data, sol, node_time),
         timing_points=_timing_point_times(request, data.mesh, node_time),
         legs=_legs(data, sol, seg_e),
-        advice=advice_from_profile(profile),
+        advice=_advice(request, data, sol, profile),
         bounds=[
             ModeBounds(
                 rail_condition=box.condition,
@@ -126,6 +129,29 @@ def build_response(
             total=1e3 * (time.perf_counter() - started),
         ),
     )
+
+
+def _advice(
+    request: PlanRequest, data: ProgramData, sol: Solution, profile: Profile
+) -> list[Advice]:
+    """The plan's advice lines, merged to `request.advice_options` (solver.advice)."""
+    mesh = data.mesh
+    dwell_after = np.zeros(mesh.n + 1)
+    for halt, dwell in zip(data.halts, sol.dwell_s, strict=True):
+        dwell_after[halt.node] += dwell
+    node_time = np.asarray(profile.nodes.time_s)
+    binding = [
+        mesh.node_at(p.position_m)
+        for p in _timing_point_times(request, mesh, node_time)
+        if p.slack_s is not None and p.slack_s < TIMING_POINT_BAND_S
+    ]
+    context = AdviceContext(
+        motor_off=mesh.motor_off,
+        gradient_permille=mesh.gradient_permille,
+        dwell_after_s=dwell_after,
+        timing_nodes=tuple(binding),
+    )
+    return build_advice(profile, context, request.advice_options.min_duration_s)
 
 
 def _absolute(request: PlanRequest, t_s: float) -> datetime | None:
