@@ -30,7 +30,7 @@ from service.problems import (
 )
 from service.settings import Settings
 from service.solving import Overloaded, SolverPool, SolverUnavailable
-from service.store import PlanRecord, PlanStore, SqlitePlanStore, StoreError
+from service.store import PlanRecord, PlanStore, StoreError, open_store
 from service.worker import Failed, FailureKind, PlanJob, Solved
 
 NOT_READY_RETRY_S = 5
@@ -86,10 +86,11 @@ class Runtime:
         """
         runtime = cls(
             settings,
-            SqlitePlanStore(
-                settings.plan_store_path,
+            open_store(
+                settings.plan_store_url,
                 settings.plan_store_max_plans,
                 settings.plan_store_max_bytes,
+                settings.batch_store_max_batches,
             ),
             SolverPool(
                 settings.max_concurrent_solves,
@@ -111,10 +112,12 @@ class Runtime:
             log.error("%s", problem.detail)
         return runtime
 
-    async def probe_store(self) -> None:
-        """503 `…/store-unavailable` unless the store writes, reads and deletes a probe."""
+    async def probe_store(self) -> int:
+        """The plans the store holds; 503 `…/store-unavailable` unless it writes, reads and
+        deletes a probe."""
         try:
             await anyio.to_thread.run_sync(self.store.probe)
+            return await anyio.to_thread.run_sync(self.store.count)
         except StoreError as exc:
             raise store_unavailable(exc, "the plan store fails its write probe") from None
 

@@ -55,10 +55,25 @@ class Settings(BaseSettings):
     body_timeout_s: Annotated[float, Field(gt=0)] = 10.0
     """Time from a request's headers to the end of its body (s); a slower body is answered 408
     and its connection closed."""
+    store_url: str | None = None
+    """Where plans and batches are kept: `sqlite:///PATH` (one process, the default: the file
+    `plan_store_path`) or `postgresql://USER@HOST:PORT/DATABASE[?schema=NAME]`, one store that
+    replicas share (needs the `postgres` extra)."""
     plan_store_path: str = "eetc-plans.sqlite3"
     plan_store_max_plans: Annotated[int, Field(ge=1)] = 10_000
     plan_store_max_bytes: Annotated[int, Field(ge=1)] = 1024**3
     """The stored plans' JSON bytes at most (the oldest go first; the newest plan always stays)."""
+    batch_store_max_batches: Annotated[int, Field(ge=1)] = 1_000
+    """Batches kept with their results (the oldest go first); their plans count as plans."""
+    batch_max_runs: Annotated[int, Field(ge=1)] = 1_000
+    """Runs one batch may hold."""
+    batch_max_body_bytes: Annotated[int, Field(ge=1)] = 64 * 1024 * 1024
+    """Body size of POST /batches (the other routes keep `max_body_bytes`)."""
+    batch_cluster: str | None = None
+    """Address of the Dask scheduler batches run on (`tcp://host:8786`); none: a local cluster
+    of `batch_workers` processes, started at the first batch."""
+    batch_workers: Annotated[int, Field(ge=1)] = os.cpu_count() or 1
+    """Worker processes of the local batch cluster (one thread each)."""
     api_key: Annotated[str | None, Field(min_length=1)] = None
     """When set, solving requests must carry it (`Authorization: Bearer …` or `X-API-Key`)."""
     metrics_require_key: bool = False
@@ -67,6 +82,21 @@ class Settings(BaseSettings):
     """One JSON line per request on stderr."""
     cors_origins: list[str] = []
     """Browser origins allowed to call the service, as JSON: `EETC_CORS_ORIGINS='["https://…"]'`."""
+
+    @model_validator(mode="after")
+    def _check_store_url(self) -> Settings:
+        if self.store_url is not None and not self.store_url.startswith(
+            ("sqlite:///", "postgresql://", "postgres://")
+        ):
+            raise ValueError(
+                "EETC_STORE_URL must start with sqlite:/// (a file) or postgresql:// (a server)"
+            )
+        return self
+
+    @property
+    def plan_store_url(self) -> str:
+        """`store_url`, else the SQLite file `plan_store_path`."""
+        return self.store_url or f"sqlite:///{self.plan_store_path}"
 
     @model_validator(mode="before")
     @classmethod

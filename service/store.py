@@ -1,8 +1,9 @@
-"""Plan store: every plan the service answered, kept so that a re-plan by `plan_id` can be rebuilt.
+"""Plan store: every plan the service answered, kept so that a re-plan by `plan_id` can be rebuilt,
+and the batches it planned, so that any replica on the same store answers for them.
 
 `PlanStore` is the interface the service uses; `SqlitePlanStore` is the single-node
-implementation. A fleet deployment can put a server-grade SQL database behind the same
-interface without touching the routes.
+implementation, `service.store_postgres.PostgresPlanStore` the one that replicas share.
+`open_store` picks one by the store URL (`sqlite:///path`, `postgresql://…`).
 """
 
 from __future__ import annotations
@@ -39,6 +40,25 @@ class PlanRecord:
         return sum(len(part.encode()) for part in parts)
 
 
+@dataclass(frozen=True)
+class BatchRecord:
+    """One batch: its id, when it was made and its state (JSON: the runs, their ids, status)."""
+
+    batch_id: str
+    created_at: float
+    """Unix time (s) the batch was accepted."""
+    state_json: str
+
+
+@dataclass(frozen=True)
+class StoredBatch:
+    """A batch and the results of its runs that have ended so far, by run index."""
+
+    batch: BatchRecord
+    results: dict[int, str]
+    """Run index → its result (JSON)."""
+
+
 class StoreError(Exception):
     """The store cannot be read or written: a broken, read-only or vanished backing."""
 
@@ -52,7 +72,13 @@ _CORRUPT_CODES = {sqlite3.SQLITE_CORRUPT, sqlite3.SQLITE_NOTADB}
 
 class PlanStore(Protocol):
     """Where plans are kept: `put` one, `get` one by id, `count` them; `probe` that it can write;
-    `close` at shutdown. Every method but `close` raises `StoreError` when the backing fails."""
+    `close` at shutdown. Batches: `put_batch` (a new one, or its state replaced),
+    `put_batch_result` of one run, `get_batch` with the results so far; at most `max_batches`
+    are kept, the oldest go first with their results. `kind` and `location` name the backing
+    (no password). Every method but `close` raises `StoreError` when the backing fails."""
+
+    kind: str
+    location: str
 
     def put(self, record: PlanRecord) -> None: ...
 
@@ -60,9 +86,24 @@ class PlanStore(Protocol):
 
     def count(self) -> int: ...
 
+    def put_batch(self, batch: BatchRecord) -> None: ...
+
+    def put_batch_result(self, batch_id: str, index: int, result_json: str) -> None: ...
+
+    def get_batch(self, batch_id: str) -> StoredBatch | None: ...
+
     def probe(self) -> None: ...
 
     def close(self) -> None: ...
+
+
+def check_bounds(max_plans: int, max_bytes: int, max_batches: int) -> None:
+    """ValueError unless every bound is at least 1."""
+    if min(max_plans, max_bytes, max_batches) < 1:
+        raise ValueError(
+            f"max_plans = {max_plans}, max_bytes = {max_bytes} and max_batches = {max_batches} "
+            "must be >= 1"
+        )
 
 
 _SCHEMA = (
@@ -76,6 +117,18 @@ _SCHEMA = (
         size INTEGER NOT NULL
     )""",
     "CREATE TABLE IF NOT EXISTS probe (token TEXT NOT NULL)",
+    """CREATE TABLE IF NOT EXISTS batches (
+        seq INTEGER PRIMARY KEY AUTOINCREMENT,
+        batch_id TEXT NOT NULL UNIQUE,
+        created_at REAL NOT NULL,
+        state_json TEXT NOT NULL
+    )""",
+    """CREATE TABLE IF NOT EXISTS batch_results (
+        batch_id TEXT NOT NULL,
+        run_index INTEGER NOT NULL,
+        result_json TEXT NOT NULL,
+        PRIMARY KEY (batch_id, run_index)
+    )""",
 )
 _SIZE_INDEX = "CREATE INDEX IF NOT EXISTS plans_size ON plans (seq, size)"
 """Lets the byte bound sum the sizes without reading the plans."""
@@ -83,19 +136,29 @@ _SIZE_INDEX = "CREATE INDEX IF NOT EXISTS plans_size ON plans (seq, size)"
 
 class SqlitePlanStore:
     """`PlanStore` in one SQLite file (WAL), at most `max_plans` plans and `max_bytes` bytes of
-    them (`PlanRecord.size`): the oldest go first, the newest always stays.
+    them (`PlanRecord.size`): the oldest go first, the newest always stays; at most
+    `max_batches` batches.
 
     Thread-safe: one connection behind a lock, one transaction per write. The file is opened at
     first use; a failed operation drops the connection and the next one opens the file anew, so
     that a store an operator repaired serves again without a restart.
     """
 
-    def __init__(self, path: str | Path, max_plans: int = 10_000, max_bytes: int = 1024**3) -> None:
-        if max_plans < 1 or max_bytes < 1:
-            raise ValueError(f"max_plans = {max_plans} and max_bytes = {max_bytes} must be >= 1")
+    kind = "sqlite"
+
+    def __init__(
+        self,
+        path: str | Path,
+        max_plans: int = 10_000,
+        max_bytes: int = 1024**3,
+        max_batches: int = 1_000,
+    ) -> None:
+        check_bounds(max_plans, max_bytes, max_batches)
         self.path = Path(path)
+        self.location = str(path)
         self.max_plans = max_plans
         self.max_bytes = max_bytes
+        self.max_batches = max_batches
         self._lock = threading.Lock()
         self._conn: sqlite3.Connection | None = None
         self._inode: int | None = None
@@ -234,6 +297,49 @@ class SqlitePlanStore:
         """Number of stored plans."""
         return int(self._run(lambda conn: conn.execute("SELECT count(*) FROM plans").fetchone()[0]))
 
+    def put_batch(self, batch: BatchRecord) -> None:
+        """Store a new batch, or replace the state of a stored one; evict the oldest batches
+        (and their results) beyond `max_batches`."""
+        upsert = (
+            "INSERT INTO batches (batch_id, created_at, state_json) VALUES (?, ?, ?) "
+            "ON CONFLICT (batch_id) DO UPDATE SET state_json = excluded.state_json",
+            (batch.batch_id, batch.created_at, batch.state_json),
+        )
+        evicted = "SELECT batch_id FROM batches ORDER BY seq DESC LIMIT -1 OFFSET ?"
+        results = (
+            f"DELETE FROM batch_results WHERE batch_id IN ({evicted})",
+            (self.max_batches,),
+        )
+        batches = (f"DELETE FROM batches WHERE batch_id IN ({evicted})", (self.max_batches,))
+        self._run(lambda conn: self._write(conn, [upsert, results, batches]))
+
+    def put_batch_result(self, batch_id: str, index: int, result_json: str) -> None:
+        """Store the result of run `index` of a stored batch (replacing one stored before)."""
+        insert = (
+            "INSERT OR REPLACE INTO batch_results (batch_id, run_index, result_json) "
+            "SELECT ?, ?, ? WHERE EXISTS (SELECT 1 FROM batches WHERE batch_id = ?)",
+            (batch_id, index, result_json, batch_id),
+        )
+        self._run(lambda conn: self._write(conn, [insert]))
+
+    def get_batch(self, batch_id: str) -> StoredBatch | None:
+        """The batch and its results so far, or None."""
+
+        def read(conn: sqlite3.Connection) -> StoredBatch | None:
+            row = conn.execute(
+                "SELECT batch_id, created_at, state_json FROM batches WHERE batch_id = ?",
+                (batch_id,),
+            ).fetchone()
+            if row is None:
+                return None
+            results = conn.execute(
+                "SELECT run_index, result_json FROM batch_results WHERE batch_id = ?",
+                (batch_id,),
+            ).fetchall()
+            return StoredBatch(BatchRecord(*row), dict(results))
+
+        return self._run(read)
+
     def probe(self) -> None:
         """Write a token, read it back and delete it (two small commits) and read the newest
         plan's row; `StoreError` when any step fails."""
@@ -255,3 +361,38 @@ class SqlitePlanStore:
             if self._conn is not None:
                 self._conn.close()
                 self._conn = None
+
+
+SQLITE_SCHEME = "sqlite:///"
+POSTGRES_SCHEMES = ("postgresql://", "postgres://")
+
+
+def open_store(
+    url: str, max_plans: int = 10_000, max_bytes: int = 1024**3, max_batches: int = 1_000
+) -> PlanStore:
+    """The store a URL names: `sqlite:///PATH` (`sqlite:////abs/path`, `sqlite:///:memory:`) or
+    `postgresql://user@host:port/database[?schema=NAME]` (psycopg's connection URI; needs the
+    `postgres` extra). Opens nothing yet: each store connects at its first use."""
+    if url.startswith(SQLITE_SCHEME):
+        return SqlitePlanStore(url.removeprefix(SQLITE_SCHEME), max_plans, max_bytes, max_batches)
+    if url.startswith(POSTGRES_SCHEMES):
+        try:
+            from service.store_postgres import PostgresPlanStore
+        except ImportError as exc:
+            raise RuntimeError(
+                f"the store URL names PostgreSQL but psycopg is missing ({exc}): install the "
+                "postgres extra, pip install 'eetc-advisory[postgres]'"
+            ) from exc
+        return PostgresPlanStore(url, max_plans, max_bytes, max_batches)
+    raise ValueError(
+        f"store URL {redact(url)!r}: give sqlite:///PATH or postgresql://USER@HOST:PORT/DATABASE"
+    )
+
+
+def redact(url: str) -> str:
+    """`url` without the password of its user part."""
+    scheme, sep, rest = url.partition("://")
+    if not sep or "@" not in rest.split("/", 1)[0]:
+        return url
+    user, _, host = rest.partition("@")
+    return f"{scheme}://{user.split(':', 1)[0]}@{host}"

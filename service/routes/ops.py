@@ -22,12 +22,19 @@ class Health(BaseModel):
     service_version: str
 
 
+class StoreReport(BaseModel):
+    kind: Literal["sqlite", "postgresql"] = Field(description="The plan store's backing.")
+    location: str = Field(description="Its file, or its server, database and schema (no password).")
+    plans: int = Field(description="Plans it holds now.")
+
+
 class Readiness(BaseModel):
     status: Literal["ready"] = "ready"
     warm_modes: list[str] = Field(
         description="Rail modes whose CRH380AL bounds every solver process holds."
     )
     solver_processes: int
+    store: StoreReport = Field(description="The plan store, which passed its write probe.")
 
 
 router = APIRouter(tags=["operations"])
@@ -49,10 +56,15 @@ async def ready(runtime: RuntimeDep) -> Readiness:
         raise not_ready(
             "no solver process is ready: they are starting, or EETC_MAX_CONCURRENT_SOLVES is 0"
         )
-    await runtime.probe_store()
+    plans = await runtime.probe_store()
     # The cache answers in microseconds; every solver process filled its own when it started.
     modes = [mode.value for mode in warm_bounds()]
-    return Readiness(warm_modes=modes, solver_processes=runtime.pool.processes)
+    store = StoreReport(
+        kind=runtime.store.kind,  # type: ignore[arg-type]
+        location=runtime.store.location,
+        plans=plans,
+    )
+    return Readiness(warm_modes=modes, solver_processes=runtime.pool.processes, store=store)
 
 
 @router.get(

@@ -92,6 +92,10 @@ def test_ready_once_the_bound_caches_are_warm(client: TestClient) -> None:
     body = response.json()
     assert {"dry", "low_adhesion"} <= set(body["warm_modes"])
     assert body["solver_processes"] == 2
+    store = body["store"]
+    assert store["kind"] == "sqlite"
+    assert store["location"].endswith("plans.sqlite3")
+    assert store["plans"] == runtime_of(client.app).store.count()  # type: ignore[arg-type]
 
 
 def test_timing_reports_recent_solve_percentiles(

@@ -1,8 +1,9 @@
 """What every `PlanStore` promises the service, run against each implementation.
 
-An implementation joins by one entry in `BACKENDS`: a function of a per-test directory and the
-bound that opens a store on that test's own backing (a file, a database schema, …), so that every
-store a test opens sees what the earlier ones stored. The contract:
+An implementation joins by one entry in `BACKENDS`: a context manager of a per-test directory
+that yields a function of the bounds opening a store on that test's own backing (a file, a
+database schema, …) and removes the backing at the end, so that every store a test opens sees
+what the earlier ones stored. The contract:
 
 - `get` returns exactly the record `put` stored, and None for an id never stored or evicted;
 - `put` of a stored id replaces the record and counts as the newest put;
@@ -10,42 +11,58 @@ store a test opens sees what the earlier ones stored. The contract:
   put plans go first, never one within the bounds, and the newest always stays;
 - `probe` passes on a working store and leaves it as it was;
 - plans outlive `close` and are read by a store opened on the same backing, also one open beside;
-- concurrent writers lose nothing, and the bound holds under them.
+- concurrent writers lose nothing, and the bound holds under them;
+- a batch reads back as put, its state replaced by a later put, with the results of its runs by
+  index; beyond `max_batches` the oldest batches go, their results with them.
+
+The PostgreSQL backing skips where no server is reachable (and fails under CI=true).
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import json
 import threading
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
 
-from service.store import PlanRecord, PlanStore, SqlitePlanStore
+from service.store import BatchRecord, PlanRecord, PlanStore, SqlitePlanStore, open_store
+from tests.postgres import fresh_schema
 
-Opener = Callable[[Path, int, int], PlanStore]
-"""A store on the test's backing, with `max_plans` and `max_bytes`."""
+Opener = Callable[[int, int, int], PlanStore]
+"""A store on the test's backing, with `max_plans`, `max_bytes` and `max_batches`."""
+Backing = Callable[[Path], contextlib.AbstractContextManager[Opener]]
 UNBOUNDED_BYTES = 1024**3
 
 
-def _sqlite(directory: Path, max_plans: int, max_bytes: int) -> PlanStore:
-    return SqlitePlanStore(directory / "plans.sqlite3", max_plans, max_bytes)
+@contextlib.contextmanager
+def _sqlite(directory: Path) -> Iterator[Opener]:
+    yield lambda *bounds: SqlitePlanStore(directory / "plans.sqlite3", *bounds)
 
 
-BACKENDS: dict[str, Opener] = {"sqlite": _sqlite}
+@contextlib.contextmanager
+def _postgresql(directory: Path) -> Iterator[Opener]:
+    with fresh_schema() as url:
+        yield lambda *bounds: open_store(url, *bounds)
+
+
+BACKENDS: dict[str, Backing] = {"sqlite": _sqlite, "postgresql": _postgresql}
 
 
 class Stores:
     """Opens stores on one test's backing and closes them at the end of the test."""
 
-    def __init__(self, opener: Opener, directory: Path) -> None:
+    def __init__(self, opener: Opener) -> None:
         self._opener = opener
-        self._directory = directory
         self._open: list[PlanStore] = []
 
-    def open(self, max_plans: int = 10_000, max_bytes: int = UNBOUNDED_BYTES) -> PlanStore:
-        store = self._opener(self._directory, max_plans, max_bytes)
+    def open(
+        self, max_plans: int = 10_000, max_bytes: int = UNBOUNDED_BYTES, max_batches: int = 100
+    ) -> PlanStore:
+        store = self._opener(max_plans, max_bytes, max_batches)
         self._open.append(store)
         return store
 
@@ -60,9 +77,12 @@ class Stores:
 
 @pytest.fixture(params=sorted(BACKENDS))
 def stores(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Stores]:
-    opened = Stores(BACKENDS[request.param], tmp_path)
-    yield opened
-    opened.close_all()
+    with BACKENDS[request.param](tmp_path) as opener:
+        opened = Stores(opener)
+        try:
+            yield opened
+        finally:
+            opened.close_all()
 
 
 def record(k: int, **changes: str | float) -> PlanRecord:
@@ -283,3 +303,66 @@ def test_concurrent_puts_of_one_id_leave_one_whole_record(stores: Stores) -> Non
     _in_threads(write, threads=4)
     assert store.count() == 1
     assert store.get(versions[0].plan_id) in versions
+
+
+def batch(k: int, status: str = "running") -> BatchRecord:
+    """The k-th batch accepted."""
+    state = {"runs": 3, "ids": ["a", "b", "c"], "status": status, "note": "dry → wet"}
+    return BatchRecord(f"batch-{k:04d}", 1_700_000_000.5 + k, json.dumps(state))
+
+
+def test_a_batch_reads_back_with_its_results(stores: Stores) -> None:
+    store = stores.open()
+    assert store.get_batch(batch(1).batch_id) is None
+    store.put_batch(batch(1))
+    found = store.get_batch(batch(1).batch_id)
+    assert found is not None and found.batch == batch(1) and found.results == {}
+    store.put_batch_result(batch(1).batch_id, 2, '{"energy_kwh": 12.5}')
+    store.put_batch_result(batch(1).batch_id, 0, '{"energy_kwh": 7.25}')
+    store.put_batch_result(batch(1).batch_id, 0, '{"energy_kwh": 7.5}')
+    store.put_batch(batch(1, status="done"))
+    found = store.get_batch(batch(1).batch_id)
+    assert found is not None
+    assert found.batch == batch(1, status="done")
+    assert found.results == {0: '{"energy_kwh": 7.5}', 2: '{"energy_kwh": 12.5}'}
+    # A batch's results are its own, and the plans are not touched.
+    store.put_batch(batch(2))
+    other = store.get_batch(batch(2).batch_id)
+    assert other is not None and other.results == {}
+    assert store.count() == 0
+
+
+def test_a_result_of_an_unknown_batch_is_not_kept(stores: Stores) -> None:
+    store = stores.open()
+    store.put_batch_result("no-such-batch", 0, "{}")
+    store.put_batch(batch(1))
+    found = store.get_batch(batch(1).batch_id)
+    assert found is not None and found.results == {}
+    assert store.get_batch("no-such-batch") is None
+
+
+def test_oldest_batches_go_first_with_their_results(stores: Stores) -> None:
+    store = stores.open(max_batches=2)
+    for k in range(4):
+        store.put_batch(batch(k))
+        store.put_batch_result(batch(k).batch_id, 0, f'{{"k": {k}}}')
+    assert [store.get_batch(batch(k).batch_id) is not None for k in range(4)] == [
+        False,
+        False,
+        True,
+        True,
+    ]
+    # A state update is no new batch: it keeps its place.
+    store.put_batch(batch(2, status="done"))
+    store.put_batch(batch(4))
+    assert [store.get_batch(batch(k).batch_id) is not None for k in range(5)] == [
+        False,
+        False,
+        False,
+        True,
+        True,
+    ]
+    # What another store opens on the same backing sees the same.
+    beside = stores.open(max_batches=2)
+    found = beside.get_batch(batch(3).batch_id)
+    assert found is not None and found.results == {0: '{"k": 3}'}
