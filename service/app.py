@@ -18,7 +18,7 @@ from service.logs import REQUEST_ID_HEADER, AccessLogMiddleware, configure_loggi
 from service.metrics import MetricsMiddleware, ServiceMetrics
 from service.openapi import service_openapi
 from service.problems import install_problem_handlers
-from service.routes import ops, plan, replan, simulate
+from service.routes import batches, ops, plan, replan, simulate
 from service.runtime import Runtime
 from service.settings import Settings, get_settings
 from solver.response import SERVICE_VERSION
@@ -52,13 +52,19 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         generate_unique_id_function=_operation_id,
     )
     app.state.settings = settings
-    for module in (plan, replan, simulate, ops):
+    for module in (plan, replan, simulate, batches, ops):
         app.include_router(module.router)
     install_problem_handlers(app)
     app.add_middleware(
         BodyLimitMiddleware,
         max_body_bytes=settings.max_body_bytes,
         body_timeout_s=settings.body_timeout_s,
+        path_limits={
+            "/batches": (
+                settings.batch_max_body_bytes,
+                "fewer runs a batch, EETC_BATCH_MAX_BODY_BYTES",
+            )
+        },
     )
     app.add_middleware(ConcurrencyLimitMiddleware, limit=settings.limit_concurrency)
     if settings.cors_origins:

@@ -1,9 +1,9 @@
 """Command line: plan a run, simulate it in closed loop, its minimum running time, TTOBench
-import, the HTTP service.
+import, a batch of runs on the distributed engine, the HTTP service.
 
 Exit codes: 0 ok; 1 any other error (also a plan that fails its checks, or a simulated run that
-does not reach the line end); 2 invalid input; 3 infeasible (no plan exists); 4 solver failure or
-time limit.
+does not reach the line end); 2 invalid input; 3 infeasible (no plan exists; for a batch: a run
+has no plan, each reported with its problem); 4 solver failure or time limit.
 """
 
 from __future__ import annotations
@@ -11,11 +11,13 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 import tempfile
+import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import IO, TYPE_CHECKING, Any
 
 from pydantic import ValidationError
 
@@ -24,6 +26,9 @@ from schemas.plan import Backend, ModelKind, PlanOptions, PlanRequest, PlanRespo
 from schemas.simulate import SimulateRequest, SimulateResponse
 from service.examples import EXAMPLES_DIR
 from solver.errors import DataError, NumericalSolverError, ProgramInfeasible, SolverTimeLimitError
+
+if TYPE_CHECKING:
+    from service.batch import BatchRunResult, BatchSummary
 
 EXIT_OK = 0
 EXIT_ERROR = 1
@@ -383,6 +388,117 @@ def _cmd_openapi(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+class Progress:
+    """A progress bar of a batch on `out`: redrawn in place on a terminal, else a line at every
+    tenth of the runs."""
+
+    WIDTH = 30
+
+    def __init__(self, total: int, out: IO[str]) -> None:
+        self.total = total
+        self.out = out
+        self.done = self.failed = 0
+        self.started = time.perf_counter()
+        self._tty = out.isatty()
+        self._shown_tenths = -1
+
+    def advance(self, failed: bool) -> None:
+        self.done += 1
+        self.failed += failed
+        tenths = 10 * self.done // self.total
+        if self._tty or tenths != self._shown_tenths:
+            self._shown_tenths = tenths
+            filled = self.WIDTH * self.done // self.total
+            bar = "#" * filled + "." * (self.WIDTH - filled)
+            line = (
+                f"[{bar}] {self.done}/{self.total} runs, {self.failed} failed, "
+                f"{time.perf_counter() - self.started:.1f} s"
+            )
+            self.out.write(("\r" + line) if self._tty else line + "\n")
+            self.out.flush()
+
+    def finish(self) -> None:
+        if self._tty:
+            self.out.write("\n")
+            self.out.flush()
+
+
+def format_batch_summary(
+    summary: BatchSummary, results: list[BatchRunResult], engine: str, start_s: float | None
+) -> str:
+    """The summary table of a batch: runs, failures by kind (each failed run with its problem),
+    total and per-run energy (kWh), time (s)."""
+    s = summary
+    kinds = ", ".join(f"{kind} {n}" for kind, n in s.failures_by_kind.items()) or "none"
+    per_run = f"{s.mean_energy_kwh:.1f}" if s.mean_energy_kwh is not None else "–"
+    rate = f", {s.ended / s.wall_time_s:.2f} runs/s" if s.wall_time_s > 0 else ""
+    start = f", engine start {start_s:.1f} s not counted" if start_s is not None else ""
+    rows = [
+        ("runs", f"{s.runs} ({s.planned} planned, {s.failed} failed)"),
+        ("failures", kinds),
+        ("energy", f"{s.total_energy_kwh:.1f} kWh in all, {per_run} kWh a planned run"),
+        ("time", f"{s.wall_time_s:.1f} s{rate}{start}"),
+        ("engine", engine),
+    ]
+    lines = [f"{k:<20}{v}" for k, v in rows]
+    for r in results:
+        if r.status == "failed" and r.problem is not None:
+            least = r.problem.minimum_running_time_s
+            note = ""
+            if least is not None and f"{least:.1f}" not in r.problem.detail:
+                note = f" (minimum running time {least:.1f} s)"
+            lines.append(f"  failed  {r.id:<16} {r.failure:<14} {r.problem.detail}{note}")
+    return "\n".join(lines)
+
+
+def _cmd_batch(args: argparse.Namespace) -> int:
+    from service.batch import BatchRefused, plan_runs, read_runs, summarize
+    from service.engine import Engine, EngineUnavailable
+    from service.settings import Settings
+
+    path = Path(args.timetable)
+    settings = Settings()
+    try:
+        runs = read_runs(
+            _read_text(path), args.max_runs or settings.batch_max_runs, settings.max_segments
+        )
+    except BatchRefused as exc:
+        raise InputError(f"{path}: {exc}") from exc
+    plans_dir = Path(args.plans) if args.plans else None
+    if plans_dir is not None:
+        plans_dir.mkdir(parents=True, exist_ok=True)
+    results: list[BatchRunResult] = []
+
+    def on_result(result: BatchRunResult, solved: Any) -> None:
+        results.append(result)
+        if solved is not None and plans_dir is not None:
+            _write_text(plans_dir / f"{solved.plan_id}.json", solved.response_json + "\n")
+        progress.advance(result.status == "failed")
+
+    address = args.cluster or settings.batch_cluster
+    try:
+        engine = Engine(address, args.workers or settings.batch_workers).start()
+    except EngineUnavailable as exc:
+        _error(str(exc))
+        return EXIT_ERROR
+    progress = Progress(len(runs), sys.stderr)
+    try:
+        started = time.perf_counter()
+        plan_runs(engine, runs, args.time_limit_s or settings.solver_time_limit_s, on_result)
+        wall_s = time.perf_counter() - started
+    finally:
+        progress.finish()
+        engine.close()
+    results.sort(key=lambda r: r.index)
+    if args.output:
+        _write_text(
+            Path(args.output), "".join(r.model_dump_json(exclude_none=True) + "\n" for r in results)
+        )
+    summary = summarize(len(runs), results, wall_s)
+    print(format_batch_summary(summary, results, engine.description, engine.start_s))
+    return EXIT_OK if summary.failed == 0 else EXIT_INFEASIBLE
+
+
 def _positive_int(text: str) -> int:
     if not text.isdigit() or int(text) < 1:
         raise argparse.ArgumentTypeError(f"{text!r} is not a positive whole number")
@@ -480,6 +596,41 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--start-speed-kmh", type=float, default=0.0, metavar="V")
     p.add_argument("--end-speed-kmh", type=float, default=0.0, metavar="V")
     p.set_defaults(handler=_cmd_from_ttobench)
+
+    p = sub.add_parser(
+        "batch",
+        help="plan every run of a timetable on the distributed engine (Dask), print a summary",
+    )
+    p.add_argument(
+        "timetable",
+        metavar="TIMETABLE.json|.jsonl",
+        help="JSON Lines of PlanRequest, one run a line with an optional id (or a JSON array)",
+    )
+    p.add_argument(
+        "-o", "--output", metavar="RESULTS.jsonl", help="write one result a line, by run index"
+    )
+    p.add_argument("--plans", metavar="DIR", help="write each plan as DIR/PLAN_ID.json")
+    p.add_argument(
+        "--cluster",
+        metavar="ADDRESS",
+        help="a Dask scheduler (tcp://host:8786; default EETC_BATCH_CLUSTER, else a local cluster)",
+    )
+    p.add_argument(
+        "--workers",
+        type=_positive_int,
+        metavar="N",
+        help=f"local cluster worker processes (default EETC_BATCH_WORKERS, {os.cpu_count()})",
+    )
+    p.add_argument(
+        "--time-limit-s",
+        type=float,
+        metavar="S",
+        help="solver time limit of a run (default EETC_SOLVER_TIME_LIMIT_S, 20)",
+    )
+    p.add_argument(
+        "--max-runs", type=_positive_int, metavar="N", help="runs allowed (EETC_BATCH_MAX_RUNS)"
+    )
+    p.set_defaults(handler=_cmd_batch)
 
     p = sub.add_parser("serve", help="run the HTTP service (settings from the environment)")
     p.add_argument(

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import threading
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 
 import anyio
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
@@ -93,19 +93,29 @@ class BodyLimitMiddleware:
     API key) reads none of it: a declared Content-Length is checked at the first read, streamed
     bytes are counted and timed as they come, and the app's own answer to the broken read is
     replaced by the problem. Either closes the connection, so that a stalled upload frees its
-    slot.
+    slot. `path_limits` gives a path its own limit and the fix a refusal names (path → bytes,
+    fix).
     """
 
-    def __init__(self, app: ASGIApp, max_body_bytes: int, body_timeout_s: float) -> None:
+    def __init__(
+        self,
+        app: ASGIApp,
+        max_body_bytes: int,
+        body_timeout_s: float,
+        path_limits: Mapping[str, tuple[int, str]] | None = None,
+    ) -> None:
         self.app = app
         self.max_body_bytes = max_body_bytes
         self.body_timeout_s = body_timeout_s
+        self.path_limits = dict(path_limits or {})
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
             await self.app(scope, receive, send)
             return
-        limit = self.max_body_bytes
+        limit, fix = self.path_limits.get(
+            scope["path"], (self.max_body_bytes, "longer segments or fewer list entries")
+        )
         declared = dict(scope["headers"]).get(b"content-length", b"")
         deadline = anyio.current_time() + self.body_timeout_s
         received = 0
@@ -119,7 +129,7 @@ class BodyLimitMiddleware:
             if whole:  # only a disconnect can come now: no deadline
                 return await receive()
             if declared.isdigit() and int(declared) > limit:
-                kind, refused = BODY_TOO_LARGE, self._too_large(limit)
+                kind, refused = BODY_TOO_LARGE, self._too_large(limit, fix)
                 raise _BodyRefused
             try:
                 with anyio.fail_after(deadline - anyio.current_time()):
@@ -131,7 +141,7 @@ class BodyLimitMiddleware:
                 received += len(message.get("body", b""))
                 whole = not message.get("more_body", False)
                 if received > limit:
-                    kind, refused = BODY_TOO_LARGE, self._too_large(limit)
+                    kind, refused = BODY_TOO_LARGE, self._too_large(limit, fix)
                     raise _BodyRefused
             return message
 
@@ -159,11 +169,8 @@ class BodyLimitMiddleware:
             await refuse()
 
     @staticmethod
-    def _too_large(limit: int) -> str:
-        return (
-            f"the body is larger than {limit} bytes: send a smaller request "
-            "(longer segments or fewer list entries)"
-        )
+    def _too_large(limit: int, fix: str) -> str:
+        return f"the body is larger than {limit} bytes: send a smaller request ({fix})"
 
     def _too_slow(self, received: int, declared: bytes) -> str:
         of = f" of the {int(declared)} its Content-Length declares" if declared.isdigit() else ""

@@ -12,11 +12,16 @@ from fastapi import FastAPI
 from fastapi.openapi.utils import get_openapi
 
 from service.problems import PROBLEM_MEDIA_TYPE
+from service.routes.batches import BATCH_RUN_SCHEMA
 
 TAGS = [
     {"name": "plan", "description": "Energy-optimal plans of a run."},
     {"name": "replan", "description": "The rest of a run from the train's state."},
     {"name": "simulate", "description": "Plans tracked in closed loop on the actual rail."},
+    {
+        "name": "batches",
+        "description": "Timetables of runs planned asynchronously on the distributed engine.",
+    },
     {"name": "operations", "description": "Liveness, readiness, metrics and solve times."},
 ]
 REF = "#/components/schemas/"
@@ -35,6 +40,8 @@ def service_openapi(app: FastAPI) -> dict[str, Any]:
         )
         _serve_problems(schema)
         components = schema["components"]["schemas"]
+        # Read from the raw body (JSON Lines), so FastAPI does not know the model of a run.
+        components["BatchRun"] = BATCH_RUN_SCHEMA
         _name_inline_enums(components)
         _describe_union_defaults(components)
         app.openapi_schema = schema

@@ -51,6 +51,7 @@ NOT_READY = ProblemKind("not-ready", "The service is not ready", 503)
 BUSY = ProblemKind("busy", "Too many requests in progress", 503)
 STORE_UNAVAILABLE = ProblemKind("store-unavailable", "The plan store cannot be used", 503)
 SOLVER_FAILURE = ProblemKind("solver-failure", "The solver could not produce a plan", 503)
+BATCHES_UNAVAILABLE = ProblemKind("batches-unavailable", "The batch engine cannot be used", 503)
 DEADLINE = ProblemKind("deadline", "The request deadline passed", 504)
 INTERNAL = ProblemKind("internal", "Internal error", 500)
 

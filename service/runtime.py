@@ -9,8 +9,8 @@ import logging
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
-from typing import TypeVar
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, TypeVar
 
 import anyio
 
@@ -32,6 +32,9 @@ from service.settings import Settings
 from service.solving import Overloaded, SolverPool, SolverUnavailable
 from service.store import PlanRecord, PlanStore, StoreError, open_store
 from service.worker import Failed, FailureKind, PlanJob, Solved
+
+if TYPE_CHECKING:
+    from service.batch import BatchRunner
 
 NOT_READY_RETRY_S = 5
 log = logging.getLogger(__name__)
@@ -70,12 +73,14 @@ def store_unavailable(exc: StoreError, what: str) -> ProblemError:
 
 @dataclass
 class Runtime:
-    """The settings it started with, the plan store, the solver pool, the metrics."""
+    """The settings it started with, the plan store, the solver pool, the metrics, the batches
+    (on the distributed engine, started at the first batch)."""
 
     settings: Settings
     store: PlanStore
     pool: SolverPool
     metrics: ServiceMetrics
+    batches: BatchRunner | None = field(default=None)
 
     @classmethod
     async def start(cls, settings: Settings, metrics: ServiceMetrics) -> Runtime:
@@ -100,6 +105,9 @@ class Runtime:
             ),
             metrics,
         )
+        from service.batch import BatchRunner
+
+        runtime.batches = BatchRunner(runtime.store, settings.batch_cluster, settings.batch_workers)
         try:
             metrics.start()
             await runtime.pool.start()
@@ -122,7 +130,10 @@ class Runtime:
             raise store_unavailable(exc, "the plan store fails its write probe") from None
 
     async def stop(self) -> None:
-        """Stop the solver processes after their running solves, close the store and metrics."""
+        """Stop the batches and the solver processes after their running solves, close the
+        store and metrics."""
+        if self.batches is not None:
+            await anyio.to_thread.run_sync(self.batches.close)
         await anyio.to_thread.run_sync(self.pool.close)
         self.store.close()
         self.metrics.close()

@@ -22,6 +22,7 @@ from service.problems import (
     DEADLINE,
     INFEASIBLE,
     INTERNAL,
+    NOT_FOUND,
     NOT_READY,
     OVERLOADED,
     SOLVER_FAILURE,
@@ -136,3 +137,17 @@ async def plan_run(
     check_segments(body, settings)
     with request_deadline(request, settings) as left_s:
         return plan_answer(await runtime.plan(plan_job(body, settings, left_s)))
+
+
+@router.get(
+    "/plans/{plan_id}",
+    name="get_plan",
+    summary="A stored plan (one /plan, /replan or a batch answered)",
+    response_model=PlanResponse,
+    responses=problem_responses(UNAUTHORIZED, NOT_FOUND, BUSY, STORE_UNAVAILABLE),
+    dependencies=API_KEY_SCHEMES,
+)
+async def get_plan(plan_id: str, runtime: RuntimeDep) -> Response:
+    """The plan as it was answered; 404 when it is unknown or evicted."""
+    record = await runtime.stored(plan_id)
+    return Response(content=record.response_json, media_type="application/json")

@@ -430,7 +430,18 @@ def test_openapi_file_is_the_apps_spec(app: FastAPI) -> None:
 def test_openapi_documents_every_problem(app: FastAPI) -> None:
     spec = app.openapi()
     ids = {op["operationId"] for path in spec["paths"].values() for op in path.values()}
-    assert ids == {"plan", "replan", "simulate", "health", "ready", "metrics", "timing"}
+    assert ids == {
+        "plan",
+        "replan",
+        "simulate",
+        "get_plan",
+        "submit_batch",
+        "get_batch",
+        "health",
+        "ready",
+        "metrics",
+        "timing",
+    }
     plan_op = spec["paths"]["/plan"]["post"]
     assert {"401", "413", "415", "422", "500", "503", "504"} <= set(plan_op["responses"])
     assert "404" in spec["paths"]["/replan"]["post"]["responses"]

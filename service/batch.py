@@ -1,0 +1,425 @@
+"""Batches: a whole timetable of runs planned on the distributed engine (`service.engine`).
+
+The input is JSON Lines of `PlanRequest`, one run a line, each with an optional `id` (or a JSON
+array of them). A run that cannot be planned, for whatever reason, is a result with its problem
+(`minimum_running_time_s` for an infeasible timetable); it never stops the others. The CLI
+(`eetc batch`) and the service (`POST /batches`) read, run and summarise batches with the same
+functions here.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+import time
+import uuid
+from collections import Counter
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+from typing import Any, Literal
+
+from pydantic import BaseModel, Field, ValidationError
+
+from schemas.plan import PlanRequest, PlanStatus, check_segment_count
+from service import worker
+from service.engine import Engine, Outcome
+from service.problems import SOLVER_FAILURE, Problem, ProblemError, error_field, validation_problem
+from service.runtime import failure_problem
+from service.store import BatchRecord, PlanRecord, PlanStore, StoredBatch, StoreError
+from service.worker import Failed, PlanJob, Solved
+
+log = logging.getLogger(__name__)
+MAX_ID_CHARS = 200
+ENGINE_FAILURE = "engine"
+"""Failure kind of a run the engine could not run (its worker lost, say)."""
+VALIDATION_FAILURE = "validation"
+
+
+class BatchRefused(ValueError):
+    """The batch as a whole cannot be taken (no runs, too many, not JSON Lines)."""
+
+
+class BatchRunResult(BaseModel):
+    """One run of a batch: its plan's figures, or why it has none."""
+
+    index: int = Field(description="The run's position in the batch (0-based).")
+    id: str = Field(description="The run's `id`, or its line number (from 1) when it gave none.")
+    status: Literal["planned", "failed"]
+    plan_id: str | None = Field(
+        default=None, description="The stored plan (re-plan and GET /plans by it)."
+    )
+    plan_status: PlanStatus | None = None
+    energy_kwh: float | None = Field(default=None, description="Net energy of the plan (kWh).")
+    running_time_s: float | None = None
+    segments: int | None = None
+    solve_time_ms: float | None = Field(
+        default=None, description="The plan's build and solve time in its worker (ms)."
+    )
+    failure: str | None = Field(
+        default=None,
+        description="Why no plan: validation, infeasible, time_limit, numerical, checks_failed "
+        "or engine.",
+    )
+    problem: Problem | None = Field(
+        default=None, description="The problem /plan would answer for this run."
+    )
+
+
+class BatchSummary(BaseModel):
+    """What a batch gave so far."""
+
+    runs: int
+    ended: int = Field(description="Runs planned or failed so far.")
+    planned: int
+    failed: int
+    failures_by_kind: dict[str, int]
+    total_energy_kwh: float = Field(description="Sum over the planned runs (kWh).")
+    mean_energy_kwh: float | None = Field(description="Per planned run (kWh).")
+    wall_time_s: float = Field(description="From the batch's start to its end, or to now (s).")
+
+
+class BatchState(BaseModel):
+    """A batch as stored: its runs' ids, where it runs, how far it is."""
+
+    runs: int
+    ids: list[str]
+    status: Literal["running", "done", "interrupted"]
+    engine: str
+    started_at: float
+    """Unix time (s)."""
+    finished_at: float | None = None
+
+
+class BatchAccepted(BaseModel):
+    """A batch taken: poll `GET /batches/{batch_id}` for its progress and results."""
+
+    batch_id: str
+    runs: int
+    status: Literal["running"] = "running"
+
+
+class BatchReport(BaseModel):
+    """A batch's progress and the results of its runs that have ended, by index."""
+
+    batch_id: str
+    status: Literal["running", "done", "interrupted"] = Field(
+        description="`interrupted`: the replica running it stopped; the ended runs are kept."
+    )
+    engine: str
+    summary: BatchSummary
+    results: list[BatchRunResult]
+
+
+@dataclass(frozen=True)
+class RunInput:
+    """One run as read: its request, or the result saying why it cannot be planned."""
+
+    index: int
+    id: str
+    request: PlanRequest | None
+    refused: BatchRunResult | None = None
+
+
+def problem_of(error: ProblemError) -> Problem:
+    """A raised problem as the wire model."""
+    return Problem(
+        type=error.kind.type,
+        title=error.kind.title,
+        status=error.kind.status,
+        detail=error.detail,
+        **error.extensions,
+    )
+
+
+def _refused(index: int, run_id: str, problem: ProblemError) -> RunInput:
+    result = BatchRunResult(
+        index=index,
+        id=run_id,
+        status="failed",
+        failure=VALIDATION_FAILURE,
+        problem=problem_of(problem),
+    )
+    return RunInput(index, run_id, None, result)
+
+
+def _objects(text: str) -> list[tuple[int, Any]]:
+    """(line number, parsed JSON or the JSON error) of every run in the text."""
+    stripped = text.lstrip()
+    if stripped.startswith("["):
+        try:
+            items = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise BatchRefused(
+                f"the batch is not a JSON array: {exc.msg} at line {exc.lineno} column "
+                f"{exc.colno}; send JSON Lines (one PlanRequest a line) or a JSON array"
+            ) from None
+        return [(k + 1, item) for k, item in enumerate(items)]
+    out: list[tuple[int, Any]] = []
+    for number, line in enumerate(text.splitlines(), start=1):
+        if line.strip():
+            try:
+                out.append((number, json.loads(line)))
+            except json.JSONDecodeError as exc:
+                out.append((number, exc))
+    return out
+
+
+def read_runs(text: str, max_runs: int, max_segments: int) -> list[RunInput]:
+    """The runs of a timetable (JSON Lines or a JSON array of `PlanRequest` with optional `id`).
+
+    Raises `BatchRefused` when there is no run or more than `max_runs`; a run that is no valid
+    request comes back with its validation problem, naming its field.
+    """
+    objects = _objects(text)
+    if not objects:
+        raise BatchRefused("the batch holds no run: send one PlanRequest a line (JSON Lines)")
+    if len(objects) > max_runs:
+        raise BatchRefused(
+            f"the batch holds {len(objects)} runs, above the limit of {max_runs} "
+            "(EETC_BATCH_MAX_RUNS): split it into smaller batches"
+        )
+    runs: list[RunInput] = []
+    seen: dict[str, int] = {}
+    for index, (number, item) in enumerate(objects):
+        default_id = str(number)
+        if isinstance(item, json.JSONDecodeError):
+            runs.append(
+                _refused(
+                    index,
+                    default_id,
+                    validation_problem([error_field((), f"line {number} is not JSON: {item.msg}")]),
+                )
+            )
+            continue
+        if not isinstance(item, dict):
+            problem = validation_problem(
+                [error_field((), f"line {number} is no JSON object: give one PlanRequest")]
+            )
+            runs.append(_refused(index, default_id, problem))
+            continue
+        run_id = item.pop("id", default_id)
+        if not isinstance(run_id, str) or not 0 < len(run_id) <= MAX_ID_CHARS:
+            problem = validation_problem(
+                [error_field(("id",), f"give a string of 1 to {MAX_ID_CHARS} characters")]
+            )
+            runs.append(_refused(index, default_id, problem))
+            continue
+        if run_id in seen:
+            problem = validation_problem(
+                [
+                    error_field(
+                        ("id",),
+                        f"id {run_id!r} is run {seen[run_id]}'s too: give every run its own id",
+                    )
+                ]
+            )
+            runs.append(_refused(index, run_id, problem))
+            continue
+        seen[run_id] = index
+        try:
+            request = PlanRequest.model_validate(item)
+            check_segment_count(request, max_segments)
+        except ValidationError as exc:
+            errors = [
+                error_field(e.get("loc", ()), str(e.get("msg", "")))
+                for e in exc.errors(include_url=False)
+            ]
+            runs.append(_refused(index, run_id, validation_problem(errors)))
+            continue
+        except ValueError as exc:
+            runs.append(_refused(index, run_id, validation_problem([error_field((), str(exc))])))
+            continue
+        runs.append(RunInput(index, run_id, request))
+    return runs
+
+
+def result_of(run: RunInput, outcome: Outcome) -> BatchRunResult:
+    """The result of a run from what the engine gave back."""
+    result = outcome.result
+    if isinstance(result, Solved):
+        plan = json.loads(result.response_json)
+        return BatchRunResult(
+            index=run.index,
+            id=run.id,
+            status="planned",
+            plan_id=result.plan_id,
+            plan_status=PlanStatus(result.status),
+            energy_kwh=plan["energy_kwh"],
+            running_time_s=plan["running_time_s"],
+            segments=result.segments,
+            solve_time_ms=result.timings_ms.total,
+        )
+    if isinstance(result, Failed):
+        return BatchRunResult(
+            index=run.index,
+            id=run.id,
+            status="failed",
+            failure=result.kind.value,
+            problem=problem_of(failure_problem(result)),
+        )
+    detail = f"the engine could not run this plan ({outcome.error}): submit it again"
+    return BatchRunResult(
+        index=run.index,
+        id=run.id,
+        status="failed",
+        failure=ENGINE_FAILURE,
+        problem=problem_of(ProblemError(SOLVER_FAILURE, detail)),
+    )
+
+
+def plan_runs(
+    engine: Engine,
+    runs: Sequence[RunInput],
+    time_limit_s: float,
+    on_result: Callable[[BatchRunResult, Solved | None], None],
+    stop: threading.Event | None = None,
+) -> None:
+    """Plan every run on the engine; `on_result` sees each result as it ends (with the plan
+    when there is one), the refused runs first. Returns when all have ended or `stop` is set."""
+    for run in runs:
+        if run.refused is not None:
+            on_result(run.refused, None)
+    by_index = {run.index: run for run in runs if run.request is not None}
+    jobs = [
+        (index, PlanJob(request=run.request, plan_id=uuid.uuid4().hex, time_limit_s=time_limit_s))
+        for index, run in by_index.items()
+        if run.request is not None
+    ]
+    outcomes = engine.map(worker.run, jobs)
+    try:
+        for outcome in outcomes:
+            result = result_of(by_index[outcome.index], outcome)
+            on_result(result, outcome.result if isinstance(outcome.result, Solved) else None)
+            if stop is not None and stop.is_set():
+                return
+    finally:
+        outcomes.close()
+
+
+def summarize(runs: int, results: Iterable[BatchRunResult], wall_time_s: float) -> BatchSummary:
+    """Counts, failures by kind and energies of the results so far."""
+    ended = list(results)
+    energies = [r.energy_kwh for r in ended if r.status == "planned" and r.energy_kwh is not None]
+    kinds = Counter(r.failure or "unknown" for r in ended if r.status == "failed")
+    return BatchSummary(
+        runs=runs,
+        ended=len(ended),
+        planned=len(energies),
+        failed=sum(kinds.values()),
+        failures_by_kind=dict(sorted(kinds.items())),
+        total_energy_kwh=sum(energies),
+        mean_energy_kwh=sum(energies) / len(energies) if energies else None,
+        wall_time_s=wall_time_s,
+    )
+
+
+def plan_record(solved: Solved) -> PlanRecord:
+    """A planned run as the plan store keeps it (re-planned by its `plan_id` like any plan)."""
+    return PlanRecord(
+        plan_id=solved.plan_id,
+        request_json=solved.request_json,
+        windows_json=solved.windows_json,
+        response_json=solved.response_json,
+        created_at=time.time(),
+    )
+
+
+def report(stored: StoredBatch) -> BatchReport:
+    """A stored batch as GET /batches/{id} answers it."""
+    state = BatchState.model_validate_json(stored.batch.state_json)
+    results = [
+        BatchRunResult.model_validate_json(stored.results[k]) for k in sorted(stored.results)
+    ]
+    end = state.finished_at if state.finished_at is not None else time.time()
+    return BatchReport(
+        batch_id=stored.batch.batch_id,
+        status=state.status,
+        engine=state.engine,
+        summary=summarize(state.runs, results, end - state.started_at),
+        results=results,
+    )
+
+
+class BatchRunner:
+    """The service's batches: each runs in a thread of its own on one shared engine (started at
+    the first batch), writing every plan and result to the store as it ends, so that any
+    replica on the same store answers GET /batches/{id}."""
+
+    def __init__(self, store: PlanStore, address: str | None, workers: int) -> None:
+        self.store = store
+        self.address = address
+        self.workers = workers
+        self._engine: Engine | None = None
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+
+    def engine(self) -> Engine:
+        """The engine, started or reached at the first call (`EngineUnavailable` if it cannot)."""
+        with self._lock:
+            if self._engine is None:
+                self._engine = Engine(self.address, self.workers).start()
+            return self._engine
+
+    def submit(self, runs: Sequence[RunInput], time_limit_s: float) -> BatchAccepted:
+        """Store a new batch and start planning it; `StoreError` when it cannot be stored."""
+        engine = self.engine()
+        batch_id = uuid.uuid4().hex
+        state = BatchState(
+            runs=len(runs),
+            ids=[run.id for run in runs],
+            status="running",
+            engine=engine.description,
+            started_at=time.time(),
+        )
+        self.store.put_batch(BatchRecord(batch_id, state.started_at, state.model_dump_json()))
+        thread = threading.Thread(
+            target=self._run,
+            args=(engine, batch_id, state, runs, time_limit_s),
+            name=f"batch-{batch_id[:8]}",
+            daemon=True,
+        )
+        self._threads = [t for t in self._threads if t.is_alive()] + [thread]
+        thread.start()
+        return BatchAccepted(batch_id=batch_id, runs=len(runs))
+
+    def _run(
+        self,
+        engine: Engine,
+        batch_id: str,
+        state: BatchState,
+        runs: Sequence[RunInput],
+        time_limit_s: float,
+    ) -> None:
+        def on_result(result: BatchRunResult, solved: Solved | None) -> None:
+            try:
+                if solved is not None:
+                    self.store.put(plan_record(solved))
+                self.store.put_batch_result(batch_id, result.index, result.model_dump_json())
+            except StoreError as exc:
+                log.error("batch %s: run %s was not stored: %s", batch_id, result.id, exc)
+
+        status: Literal["done", "interrupted"] = "interrupted"
+        try:
+            plan_runs(engine, runs, time_limit_s, on_result, self._stop)
+            status = "interrupted" if self._stop.is_set() else "done"
+        except Exception:
+            log.exception("batch %s stopped", batch_id)
+        finished = state.model_copy(update={"status": status, "finished_at": time.time()})
+        try:
+            self.store.put_batch(
+                BatchRecord(batch_id, state.started_at, finished.model_dump_json())
+            )
+        except StoreError as exc:
+            log.error("batch %s: its end was not stored: %s", batch_id, exc)
+
+    def close(self, timeout_s: float = 10.0) -> None:
+        """Stop the running batches (their ended runs stay stored) and the engine."""
+        self._stop.set()
+        for thread in self._threads:
+            thread.join(timeout_s)
+        with self._lock:
+            if self._engine is not None:
+                self._engine.close()
+                self._engine = None

@@ -1,0 +1,266 @@
+"""`POST /batches` and `GET /batches/{id}` in-process, on a local Dask cluster of one worker: the
+batch's plans are the ones /plan answers, an infeasible run reports its minimum running time, an
+invalid run names its field, and none of them stops the others."""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+from fastapi import FastAPI
+from fastapi.testclient import TestClient
+
+from schemas.plan import PlanRequest
+from service.app import create_app
+from service.settings import Settings
+from tests.service.conftest import assert_problem
+
+POLL_TIMEOUT_S = 120.0
+INFEASIBLE_RUNNING_TIME_S = 200.0
+"""Below the reference line's minimum (≈ 280 s)."""
+JSONL = {"Content-Type": "application/jsonl"}
+
+
+@pytest.fixture(scope="module")
+def app(tmp_path_factory: pytest.TempPathFactory) -> FastAPI:
+    store = tmp_path_factory.mktemp("batches") / "plans.sqlite3"
+    return create_app(
+        Settings(
+            plan_store_path=str(store),
+            max_concurrent_solves=1,
+            batch_workers=1,
+            access_log=False,
+        )
+    )
+
+
+@pytest.fixture(scope="module")
+def client(app: FastAPI) -> Iterator[TestClient]:
+    with TestClient(app, raise_server_exceptions=False) as client:
+        yield client
+
+
+def _jsonl(runs: list[dict[str, Any]]) -> str:
+    return "".join(json.dumps(run) + "\n" for run in runs)
+
+
+def wait_for(client: TestClient, batch_id: str) -> dict[str, Any]:
+    """The batch's report once every run has ended (fails after `POLL_TIMEOUT_S`)."""
+    deadline = time.monotonic() + POLL_TIMEOUT_S
+    while time.monotonic() < deadline:
+        response = client.get(f"/batches/{batch_id}")
+        assert response.status_code == 200, response.text
+        report = dict(response.json())
+        if report["status"] != "running":
+            return report
+        time.sleep(0.2)
+    pytest.fail(f"batch {batch_id} did not end within {POLL_TIMEOUT_S:g} s")
+
+
+@pytest.fixture(scope="module")
+def requests(request_factory: Callable[..., PlanRequest]) -> dict[str, PlanRequest]:
+    return {
+        "dry": request_factory(),
+        "wet": request_factory(rail_conditions=[(1_000.0, 4_000.0, "wet")]),
+        "late": request_factory(running_time_s=INFEASIBLE_RUNNING_TIME_S),
+        "conventional": request_factory(model="conventional"),
+    }
+
+
+@pytest.fixture(scope="module")
+def batch(client: TestClient, requests: dict[str, PlanRequest]) -> dict[str, Any]:
+    runs = [{"id": name, **r.model_dump(mode="json")} for name, r in requests.items()]
+    runs.insert(2, {"id": "broken", **{**runs[0], "id": "broken", "timetable": {}}})
+    no_id = requests["dry"].model_dump(mode="json")
+    runs.append(no_id)
+    response = client.post("/batches", content=_jsonl(runs), headers=JSONL)
+    assert response.status_code == 202, response.text
+    accepted = response.json()
+    assert accepted["runs"] == len(runs) == 6 and accepted["status"] == "running"
+    assert response.headers["location"] == f"/batches/{accepted['batch_id']}"
+    return wait_for(client, accepted["batch_id"])
+
+
+def _by_id(report: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    return {r["id"]: r for r in report["results"]}
+
+
+def test_every_run_ends_and_the_summary_counts_them(batch: dict[str, Any]) -> None:
+    assert batch["status"] == "done"
+    assert [r["index"] for r in batch["results"]] == list(range(6))
+    assert list(_by_id(batch)) == ["dry", "wet", "broken", "late", "conventional", "6"]
+    summary = batch["summary"]
+    assert (summary["runs"], summary["ended"], summary["planned"], summary["failed"]) == (
+        6,
+        6,
+        4,
+        2,
+    )
+    assert summary["failures_by_kind"] == {"infeasible": 1, "validation": 1}
+    planned = [r["energy_kwh"] for r in batch["results"] if r["status"] == "planned"]
+    assert summary["total_energy_kwh"] == pytest.approx(sum(planned))
+    assert summary["mean_energy_kwh"] == pytest.approx(sum(planned) / 4)
+    assert "local Dask cluster, 1 worker" in batch["engine"]
+
+
+def test_batch_energies_are_the_plan_answers(
+    client: TestClient, batch: dict[str, Any], requests: dict[str, PlanRequest]
+) -> None:
+    results = _by_id(batch)
+    for name in ("dry", "wet", "conventional"):
+        single = client.post("/plan", json=requests[name].model_dump(mode="json"))
+        assert single.status_code == 200, single.text
+        assert results[name]["status"] == "planned"
+        assert results[name]["energy_kwh"] == pytest.approx(single.json()["energy_kwh"], rel=1e-9)
+        assert results[name]["running_time_s"] == pytest.approx(single.json()["running_time_s"])
+        assert results[name]["segments"] == single.json()["segments"]
+    assert results["6"]["energy_kwh"] == pytest.approx(results["dry"]["energy_kwh"], rel=1e-9)
+    assert results["wet"]["energy_kwh"] > results["dry"]["energy_kwh"]
+
+
+def test_an_infeasible_run_reports_its_minimum_running_time(
+    client: TestClient, batch: dict[str, Any], requests: dict[str, PlanRequest]
+) -> None:
+    late = _by_id(batch)["late"]
+    assert late["status"] == "failed" and late["failure"] == "infeasible"
+    single = assert_problem(
+        client.post("/plan", json=requests["late"].model_dump(mode="json")), 422, "infeasible"
+    )
+    problem = late["problem"]
+    assert problem["type"] == single["type"] and problem["status"] == 422
+    assert problem["minimum_running_time_s"] == pytest.approx(single["minimum_running_time_s"])
+    assert problem["minimum_running_time_s"] > INFEASIBLE_RUNNING_TIME_S
+    assert problem["detail"] == single["detail"]
+
+
+def test_an_invalid_run_names_its_field(batch: dict[str, Any]) -> None:
+    broken = _by_id(batch)["broken"]
+    assert broken["status"] == "failed" and broken["failure"] == "validation"
+    assert broken["problem"]["status"] == 422
+    fields = {e["field"] for e in broken["problem"]["errors"]}
+    assert "timetable.running_time_s" in fields
+
+
+def test_a_batch_plan_is_stored_and_replans(client: TestClient, batch: dict[str, Any]) -> None:
+    dry = _by_id(batch)["dry"]
+    stored = client.get(f"/plans/{dry['plan_id']}")
+    assert stored.status_code == 200, stored.text
+    assert stored.json()["energy_kwh"] == dry["energy_kwh"]
+    nodes = stored.json()["profile"]["nodes"]
+    k = len(nodes["position_m"]) // 2
+    state = {
+        key: nodes[col][k]
+        for key, col in [
+            ("position_m", "position_m"),
+            ("speed_mps", "speed_mps"),
+            ("elapsed_s", "time_s"),
+        ]
+    }
+    replan = client.post("/replan", json={"plan_id": dry["plan_id"], "state": state})
+    assert replan.status_code == 200, replan.text
+    assert replan.json()["replanned_from"] == dry["plan_id"]
+
+
+def test_a_json_array_is_a_batch_too(client: TestClient, requests: dict[str, PlanRequest]) -> None:
+    runs = [requests["dry"].model_dump(mode="json")]
+    response = client.post(
+        "/batches", content=json.dumps(runs), headers={"Content-Type": "application/json"}
+    )
+    assert response.status_code == 202, response.text
+    report = wait_for(client, response.json()["batch_id"])
+    assert [r["id"] for r in report["results"]] == ["1"]
+    assert report["results"][0]["status"] == "planned"
+
+
+def test_duplicate_ids_fail_the_later_run(
+    client: TestClient, requests: dict[str, PlanRequest]
+) -> None:
+    run = {"id": "a", **requests["dry"].model_dump(mode="json")}
+    response = client.post("/batches", content=_jsonl([run, run]), headers=JSONL)
+    report = wait_for(client, response.json()["batch_id"])
+    first, second = report["results"]
+    assert first["status"] == "planned"
+    assert second["failure"] == "validation"
+    assert second["problem"]["errors"][0]["field"] == "id"
+    assert "give every run its own id" in second["problem"]["detail"]
+
+
+@pytest.mark.parametrize(
+    ("body", "detail"),
+    [
+        ("", "holds no run"),
+        ("\n\n", "holds no run"),
+        ("[1, 2", "not a JSON array"),
+    ],
+)
+def test_a_batch_that_cannot_be_read_is_refused_whole(
+    client: TestClient, body: str, detail: str
+) -> None:
+    problem = assert_problem(
+        client.post("/batches", content=body, headers=JSONL), 422, "validation"
+    )
+    assert detail in problem["detail"] and problem["errors"][0]["field"] == "body"
+
+
+def test_too_many_runs_name_the_setting(
+    client: TestClient, requests: dict[str, PlanRequest], route_settings: Callable[..., None]
+) -> None:
+    route_settings(batch_max_runs=2)
+    runs = [requests["dry"].model_dump(mode="json")] * 3
+    problem = assert_problem(
+        client.post("/batches", content=_jsonl(runs), headers=JSONL), 422, "validation"
+    )
+    assert "3 runs, above the limit of 2 (EETC_BATCH_MAX_RUNS)" in problem["detail"]
+
+
+def test_a_batch_needs_json_lines(client: TestClient) -> None:
+    problem = assert_problem(
+        client.post("/batches", content="a,b", headers={"Content-Type": "text/csv"}),
+        415,
+        "unsupported-media-type",
+    )
+    assert "application/jsonl" in problem["detail"]
+
+
+def test_a_batch_needs_the_api_key(
+    client: TestClient, route_settings: Callable[..., None], requests: dict[str, PlanRequest]
+) -> None:
+    route_settings(api_key="s3cret-key")
+    body = _jsonl([requests["dry"].model_dump(mode="json")])
+    assert_problem(client.post("/batches", content=body, headers=JSONL), 401, "unauthorized")
+    assert_problem(client.get("/batches/whatever"), 401, "unauthorized")
+    keyed = client.post("/batches", content=body, headers={**JSONL, "X-API-Key": "s3cret-key"})
+    assert keyed.status_code == 202, keyed.text
+
+
+def test_unknown_batch_and_plan_are_404(client: TestClient) -> None:
+    assert (
+        "submit it again" in assert_problem(client.get("/batches/nope"), 404, "not-found")["detail"]
+    )
+    assert_problem(client.get("/plans/nope"), 404, "not-found")
+
+
+def test_the_batch_body_has_its_own_size_limit(tmp_path: Path) -> None:
+    settings = Settings(
+        plan_store_path=str(tmp_path / "plans.sqlite3"),
+        max_concurrent_solves=0,
+        max_body_bytes=1_000,
+        batch_max_body_bytes=5_000,
+        access_log=False,
+    )
+    with TestClient(create_app(settings), raise_server_exceptions=False) as client:
+        problem = assert_problem(
+            client.post("/batches", content="x" * 6_000, headers=JSONL), 413, "body-too-large"
+        )
+        assert (
+            "5000 bytes" in problem["detail"] and "EETC_BATCH_MAX_BODY_BYTES" in problem["detail"]
+        )
+        # Below its limit a batch body is read (and refused only for what it holds).
+        small = assert_problem(
+            client.post("/batches", content="[" + "x" * 2_000, headers=JSONL), 422, "validation"
+        )
+        assert small["errors"][0]["field"] == "body"
