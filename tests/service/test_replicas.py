@@ -8,6 +8,7 @@ Skips where no PostgreSQL is reachable (fails under CI=true: `.ci/run` starts on
 from __future__ import annotations
 
 import itertools
+import json
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -46,6 +47,7 @@ def _replica(tmp: Path, store_url: str) -> LiveServer:
         env={
             "EETC_STORE_URL": store_url,
             "EETC_MAX_CONCURRENT_SOLVES": "1",
+            "EETC_BATCH_WORKERS": "1",
             "EETC_ACCESS_LOG": "false",
             "PYTHONPATH": str(ROOT),
         },
@@ -120,6 +122,40 @@ def test_unknown_plan_is_404_on_both(replicas: tuple[LiveServer, LiveServer]) ->
     for replica in replicas:
         response = httpx.post(f"{replica.url}/replan", json=body, timeout=30)
         assert response.status_code == 404, response.text
+
+
+def test_a_batch_posted_to_one_replica_is_followed_on_the_other(
+    replicas: tuple[LiveServer, LiveServer], request_factory: Callable[..., PlanRequest]
+) -> None:
+    a, b = replicas
+    dry = request_factory().model_dump(mode="json")
+    late = request_factory(running_time_s=200.0).model_dump(mode="json")
+    body = "".join(json.dumps(run) + "\n" for run in [{"id": "dry", **dry}, {"id": "late", **late}])
+    accepted = httpx.post(
+        f"{a.url}/batches", content=body, headers={"Content-Type": "application/jsonl"}, timeout=60
+    )
+    assert accepted.status_code == 202, accepted.text
+    batch_id = accepted.json()["batch_id"]
+    deadline = time.monotonic() + BURST_TIMEOUT_S
+    while time.monotonic() < deadline:
+        report = httpx.get(f"{b.url}/batches/{batch_id}", timeout=10)
+        assert report.status_code == 200, report.text
+        if report.json()["status"] != "running":
+            break
+        time.sleep(0.2)
+    results = {r["id"]: r for r in report.json()["results"]}
+    assert report.json()["status"] == "done"
+    single = _post(f"{b.url}/plan", dry)
+    assert results["dry"]["energy_kwh"] == pytest.approx(single["energy_kwh"], rel=1e-9)
+    refused = httpx.post(f"{b.url}/plan", json=late, timeout=60).json()
+    assert results["late"]["problem"]["minimum_running_time_s"] == pytest.approx(
+        refused["minimum_running_time_s"]
+    )
+    # The batch's plan is in the shared store: B re-plans it.
+    stored = httpx.get(f"{b.url}/plans/{results['dry']['plan_id']}", timeout=10)
+    assert stored.status_code == 200
+    replanned = _post(f"{b.url}/replan", _replan_body(stored.json()))
+    assert replanned["replanned_from"] == results["dry"]["plan_id"]
 
 
 def test_a_replica_killed_mid_burst_loses_no_acknowledged_plan(
