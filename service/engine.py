@@ -68,7 +68,8 @@ class Engine:
         """Where the batch runs, for reports."""
         if self.address is not None:
             return f"Dask scheduler {self.address}"
-        return f"local Dask cluster, {self.workers} worker processes"
+        plural = "es" if self.workers > 1 else ""
+        return f"local Dask cluster, {self.workers} worker process{plural}"
 
     def start(self) -> Engine:
         """Start the local cluster or connect to the scheduler, and warm every worker."""

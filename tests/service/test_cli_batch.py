@@ -92,7 +92,7 @@ def test_a_batch_on_a_local_cluster(
     assert lines[1].split() == ["failures", "infeasible", "1"]
     total = sum(r["energy_kwh"] for r in results.values() if r["status"] == "planned")
     assert f"{total:.1f} kWh in all, {total / 3:.1f} kWh a planned run" in lines[2]
-    assert "local Dask cluster, 1 worker processes" in captured.out
+    assert "local Dask cluster, 1 worker process\n" in captured.out
     minimum = results["late"]["problem"]["minimum_running_time_s"]
     assert any("late" in line and f"{minimum:.1f} s" in line for line in lines[5:])
     assert "4/4 runs, 1 failed" in captured.err  # the progress bar
