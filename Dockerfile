@@ -7,8 +7,9 @@ COPY pyproject.toml README.md requirements.lock ./
 COPY schemas schemas
 COPY solver solver
 COPY service service
-# A regular install at the locked versions: the bundled examples travel as package data.
-RUN python -m venv /opt/venv && /opt/venv/bin/pip install -c requirements.lock .
+# A regular install at the locked versions (with the PostgreSQL store and the batch engine): the
+# bundled examples travel as package data.
+RUN python -m venv /opt/venv && /opt/venv/bin/pip install -c requirements.lock ".[postgres,cluster]"
 
 FROM python:3.11-slim
 ENV PATH=/opt/venv/bin:$PATH \

@@ -2,9 +2,10 @@
 process (worker processes, one thread each) or on a running scheduler given its address.
 
 Chosen over Ray by measurement on this project's 2-core machine (docs/batch.md): installed, Dask
-distributed takes 44 MB and Ray 266 MB; a 2-process local cluster starts in 0.8–1.3 s against
-Ray's 3.6–3.9 s; a no-op task's round trip is 11 ms against 3 ms (2.3–2.9 against 1.0–1.2 ms a
-task when many are in flight), which is 2–5 % of a 10 km plan and below 1 % of a 100 km one.
+distributed takes 44 MB and Ray 266 MB; a 2-process local cluster starts in 0.4–1.3 s against
+Ray's 2.3–3.9 s. Ray's tasks are lighter (a no-op's round trip 3 against 11 ms; 1.0–1.2 against
+2.2–2.9 ms a task when many are in flight), but a batch keeps many in flight, and 2–3 ms is about
+5 % of a 10 km plan (≈ 50 ms) and below 1 % of a 100 km one (≈ 400 ms).
 
 Runs the same job function as the service's solver processes (`service.worker.run`), so a
 batch's plans are the ones /plan answers. Imports no web framework: its workers import only

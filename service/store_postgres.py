@@ -29,8 +29,9 @@ T = TypeVar("T")
 SCHEMA_VERSION = 1
 POOL_MAX_SIZE = 4
 """Connections per store: the routes' store calls run in threads, a few at a time."""
-CONNECT_TIMEOUT_S = 5
-"""A connection that does not open within this fails the call with a `StoreError` (s)."""
+CONNECT_TIMEOUT_S = 3
+"""A call that gets no connection within this fails with a `StoreError` (s): /ready and a
+route answer 503 soon, not at the request deadline."""
 STATEMENT_TIMEOUT_MS = 15_000
 """A statement the server has not finished within this is cancelled (ms)."""
 
@@ -75,6 +76,11 @@ def split_url(url: str) -> tuple[str, str]:
     if not schema or len(schema) > 63:
         raise ValueError(f"store URL {redact(url)!r}: schema= must be 1 to 63 characters")
     return urlunsplit(parts._replace(query=rest)), schema
+
+
+def _first_line(exc: Exception) -> str:
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__
 
 
 class PostgresPlanStore:
@@ -158,10 +164,29 @@ class PostgresPlanStore:
                     (step,),
                 )
 
+    def _reset(self, pool: ConnectionPool) -> None:
+        """Drop a pool whose server went away, so that the next call connects afresh (the pool's
+        own reconnection backs off for minutes) and checks the schema again."""
+        with self._pool_lock:
+            if self._pool is pool:
+                self._pool = None
+                self._migrated = False
+        # Its workers may be waiting out a connect: they end on their own, off this thread.
+        threading.Thread(target=pool.close, name="eetc-store-close", daemon=True).start()
+
+    def _why_not(self) -> str:
+        """What a direct connection says, when the pool has none to give."""
+        try:
+            psycopg.connect(self.conninfo, connect_timeout=1).close()
+        except psycopg.Error as exc:
+            return _first_line(exc)
+        return "every pooled connection is busy"
+
     def _run(self, operation: Callable[[psycopg.Connection], T]) -> T:
         """`operation` in one transaction on a pooled connection; a failure is a `StoreError`."""
+        pool = self._get_pool()
         try:
-            with self._get_pool().connection() as conn:
+            with pool.connection() as conn:
                 if not self._migrated:
                     self._migrate(conn)
                     self._migrated = True
@@ -170,14 +195,19 @@ class PostgresPlanStore:
         except StoreError:
             raise
         except PoolTimeout as exc:
+            self._reset(pool)
             raise StoreError(
                 f"the PostgreSQL store {self.location} cannot be reached within "
-                f"{CONNECT_TIMEOUT_S} s ({exc})"
+                f"{CONNECT_TIMEOUT_S} s ({self._why_not()})"
+            ) from exc
+        except psycopg.OperationalError as exc:  # the server went away under the pool
+            self._reset(pool)
+            raise StoreError(
+                f"the PostgreSQL store {self.location} cannot be used ({_first_line(exc)})"
             ) from exc
         except psycopg.Error as exc:
-            detail = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
             raise StoreError(
-                f"the PostgreSQL store {self.location} cannot be used ({detail})"
+                f"the PostgreSQL store {self.location} cannot be used ({_first_line(exc)})"
             ) from exc
 
     def _write_lock(self, conn: psycopg.Connection) -> None:

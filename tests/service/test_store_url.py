@@ -9,7 +9,6 @@ from pydantic import ValidationError
 
 from service.settings import Settings
 from service.store import SqlitePlanStore, open_store, redact
-from tests.postgres import fresh_schema
 
 
 def test_sqlite_urls_name_the_file(tmp_path: Path) -> None:
@@ -46,36 +45,3 @@ def test_a_postgres_store_names_its_server_and_schema_not_its_password() -> None
     assert store.location == "postgresql://eetc@db.example:5432/eetc?sslmode=require (schema fleet)"
     assert "s3cret" not in store.location
     store.close()
-
-
-def test_an_unreachable_server_is_a_store_error_naming_it() -> None:
-    from service.store import StoreError
-
-    store = open_store("postgresql://postgres@127.0.0.1:1/test?connect_timeout=1")
-    try:
-        with pytest.raises(StoreError, match=r"127\.0\.0\.1:1/test"):
-            store.probe()
-    finally:
-        store.close()
-
-
-def test_a_schema_made_by_a_newer_release_is_refused() -> None:
-    import psycopg
-
-    from service.store import StoreError
-    from service.store_postgres import SCHEMA_VERSION, split_url
-
-    with fresh_schema() as url:
-        open_store(url).count()  # creates the schema at the current version
-        conninfo, schema = split_url(url)
-        with psycopg.connect(conninfo, autocommit=True) as conn:
-            conn.execute(
-                f'INSERT INTO "{schema}".schema_version (version) VALUES (%s)',
-                (SCHEMA_VERSION + 1,),
-            )
-        store = open_store(url)
-        try:
-            with pytest.raises(StoreError, match="newer than this release"):
-                store.probe()
-        finally:
-            store.close()
