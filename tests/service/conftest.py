@@ -11,6 +11,7 @@ from fastapi.testclient import TestClient
 
 from service.problems import PROBLEM_MEDIA_TYPE
 from service.runtime import Runtime
+from tests.service.cluster import scheduler  # noqa: F401  (the real Dask cluster fixture)
 
 PROBLEMS = "https://eetc.example/problems/"
 """Prefix of every problem `type` URI."""

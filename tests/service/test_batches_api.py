@@ -264,3 +264,25 @@ def test_the_batch_body_has_its_own_size_limit(tmp_path: Path) -> None:
             client.post("/batches", content="[" + "x" * 2_000, headers=JSONL), 422, "validation"
         )
         assert small["errors"][0]["field"] == "body"
+
+
+@pytest.mark.slow
+def test_the_service_runs_batches_on_a_cluster_address(
+    scheduler: str, tmp_path: Path, requests: dict[str, PlanRequest]
+) -> None:
+    settings = Settings(
+        plan_store_path=str(tmp_path / "plans.sqlite3"),
+        max_concurrent_solves=1,
+        batch_cluster=scheduler,
+        access_log=False,
+    )
+    runs = [{"id": name, **requests[name].model_dump(mode="json")} for name in ("dry", "late")]
+    with TestClient(create_app(settings), raise_server_exceptions=False) as client:
+        response = client.post("/batches", content=_jsonl(runs), headers=JSONL)
+        assert response.status_code == 202, response.text
+        report = wait_for(client, response.json()["batch_id"])
+        single = client.post("/plan", json=requests["dry"].model_dump(mode="json"))
+    assert report["engine"] == f"Dask scheduler {scheduler}"
+    results = _by_id(report)
+    assert results["dry"]["energy_kwh"] == pytest.approx(single.json()["energy_kwh"], rel=1e-9)
+    assert results["late"]["problem"]["minimum_running_time_s"] > INFEASIBLE_RUNNING_TIME_S
