@@ -1,8 +1,10 @@
 """Batches: a whole timetable of runs planned on the distributed engine (`service.engine`).
 
 The input is JSON Lines of `PlanRequest`, one run a line, each with an optional `id` (or a JSON
-array of them). A run that cannot be planned, for whatever reason, is a result with its problem
-(`minimum_running_time_s` for an infeasible timetable); it never stops the others. The CLI
+array of them), checked whole before anything is planned: a run that is no valid request refuses
+the batch, naming its line and field. A run that cannot be planned (an infeasible timetable with
+its `minimum_running_time_s`, a solver failure) is a result with its problem; it never stops the
+others. The CLI
 (`eetc batch`) and the service (`POST /batches`) read, run and summarise batches with the same
 functions here.
 """
@@ -24,20 +26,26 @@ from pydantic import BaseModel, Field, ValidationError
 from schemas.plan import PlanRequest, PlanStatus, check_segment_count
 from service import worker
 from service.engine import Engine, Outcome
-from service.problems import SOLVER_FAILURE, Problem, ProblemError, error_field, validation_problem
+from service.problems import SOLVER_FAILURE, FieldError, Problem, ProblemError, error_field
 from service.runtime import failure_problem
 from service.store import BatchRecord, PlanRecord, PlanStore, StoredBatch, StoreError
 from service.worker import Failed, PlanJob, Solved
 
 log = logging.getLogger(__name__)
 MAX_ID_CHARS = 200
+MAX_ERRORS = 100
+"""Invalid runs a refusal lists (it counts them all)."""
 ENGINE_FAILURE = "engine"
 """Failure kind of a run the engine could not run (its worker lost, say)."""
-VALIDATION_FAILURE = "validation"
 
 
 class BatchRefused(ValueError):
-    """The batch as a whole cannot be taken (no runs, too many, not JSON Lines)."""
+    """The batch cannot be taken: no run, too many, not JSON Lines, or runs that are no valid
+    request; `errors` names each (field `K.path`: run K, from 0), at most `MAX_ERRORS`."""
+
+    def __init__(self, message: str, errors: Sequence[FieldError] = ()) -> None:
+        super().__init__(message)
+        self.errors = list(errors) or [FieldError(field="body", message=message)]
 
 
 class BatchRunResult(BaseModel):
@@ -58,8 +66,8 @@ class BatchRunResult(BaseModel):
     )
     failure: str | None = Field(
         default=None,
-        description="Why no plan: validation, infeasible, time_limit, numerical, checks_failed "
-        "or engine.",
+        description="Why no plan: infeasible, time_limit, numerical, checks_failed, data (the "
+        "request cannot describe a run) or engine.",
     )
     problem: Problem | None = Field(
         default=None, description="The problem /plan would answer for this run."
@@ -113,12 +121,11 @@ class BatchReport(BaseModel):
 
 @dataclass(frozen=True)
 class RunInput:
-    """One run as read: its request, or the result saying why it cannot be planned."""
+    """One run as read: its position, its id and its request."""
 
     index: int
     id: str
-    request: PlanRequest | None
-    refused: BatchRunResult | None = None
+    request: PlanRequest
 
 
 def problem_of(error: ProblemError) -> Problem:
@@ -132,17 +139,6 @@ def problem_of(error: ProblemError) -> Problem:
     )
 
 
-def _refused(index: int, run_id: str, problem: ProblemError) -> RunInput:
-    result = BatchRunResult(
-        index=index,
-        id=run_id,
-        status="failed",
-        failure=VALIDATION_FAILURE,
-        problem=problem_of(problem),
-    )
-    return RunInput(index, run_id, None, result)
-
-
 def _objects(text: str) -> list[tuple[int, Any]]:
     """(line number, parsed JSON or the JSON error) of every run in the text."""
     stripped = text.lstrip()
@@ -154,6 +150,8 @@ def _objects(text: str) -> list[tuple[int, Any]]:
                 f"the batch is not a JSON array: {exc.msg} at line {exc.lineno} column "
                 f"{exc.colno}; send JSON Lines (one PlanRequest a line) or a JSON array"
             ) from None
+        if not isinstance(items, list):
+            raise BatchRefused("the batch is no JSON array: send one PlanRequest a line")
         return [(k + 1, item) for k, item in enumerate(items)]
     out: list[tuple[int, Any]] = []
     for number, line in enumerate(text.splitlines(), start=1):
@@ -165,11 +163,49 @@ def _objects(text: str) -> list[tuple[int, Any]]:
     return out
 
 
+def _run_errors(
+    index: int, number: int, item: Any, seen: dict[str, int], max_segments: int
+) -> tuple[RunInput | None, list[FieldError]]:
+    """The run of one line, or what is wrong with it (fields prefixed with the run's index)."""
+
+    def error(loc: Sequence[int | str], message: str) -> list[FieldError]:
+        found = error_field(loc, message)
+        field = f"{index}.{found.field}" if found.field != "body" else str(index)
+        return [FieldError(field=field, message=f"line {number}: {found.message}")]
+
+    if isinstance(item, json.JSONDecodeError):
+        return None, error((), f"not JSON ({item.msg} at column {item.colno})")
+    if not isinstance(item, dict):
+        return None, error((), "no JSON object: give one PlanRequest")
+    item = dict(item)
+    run_id = item.pop("id", str(number))
+    if not isinstance(run_id, str) or not 0 < len(run_id) <= MAX_ID_CHARS:
+        return None, error(("id",), f"give a string of 1 to {MAX_ID_CHARS} characters")
+    if run_id in seen:
+        return None, error(
+            ("id",), f"id {run_id!r} is run {seen[run_id]}'s too: give every run its own id"
+        )
+    seen[run_id] = index
+    try:
+        request = PlanRequest.model_validate(item)
+        check_segment_count(request, max_segments)
+    except ValidationError as exc:
+        return None, [
+            e
+            for err in exc.errors(include_url=False)
+            for e in error(err.get("loc", ()), str(err.get("msg", "")))
+        ]
+    except ValueError as exc:
+        return None, error((), str(exc))
+    return RunInput(index, run_id, request), []
+
+
 def read_runs(text: str, max_runs: int, max_segments: int) -> list[RunInput]:
     """The runs of a timetable (JSON Lines or a JSON array of `PlanRequest` with optional `id`).
 
-    Raises `BatchRefused` when there is no run or more than `max_runs`; a run that is no valid
-    request comes back with its validation problem, naming its field.
+    Raises `BatchRefused` when there is no run, more than `max_runs`, or any run that is no
+    valid request (each named by its index, line and field): nothing is planned of a batch
+    that cannot be planned whole.
     """
     objects = _objects(text)
     if not objects:
@@ -180,57 +216,24 @@ def read_runs(text: str, max_runs: int, max_segments: int) -> list[RunInput]:
             "(EETC_BATCH_MAX_RUNS): split it into smaller batches"
         )
     runs: list[RunInput] = []
+    errors: list[FieldError] = []
+    invalid = 0
     seen: dict[str, int] = {}
     for index, (number, item) in enumerate(objects):
-        default_id = str(number)
-        if isinstance(item, json.JSONDecodeError):
-            runs.append(
-                _refused(
-                    index,
-                    default_id,
-                    validation_problem([error_field((), f"line {number} is not JSON: {item.msg}")]),
-                )
-            )
-            continue
-        if not isinstance(item, dict):
-            problem = validation_problem(
-                [error_field((), f"line {number} is no JSON object: give one PlanRequest")]
-            )
-            runs.append(_refused(index, default_id, problem))
-            continue
-        run_id = item.pop("id", default_id)
-        if not isinstance(run_id, str) or not 0 < len(run_id) <= MAX_ID_CHARS:
-            problem = validation_problem(
-                [error_field(("id",), f"give a string of 1 to {MAX_ID_CHARS} characters")]
-            )
-            runs.append(_refused(index, default_id, problem))
-            continue
-        if run_id in seen:
-            problem = validation_problem(
-                [
-                    error_field(
-                        ("id",),
-                        f"id {run_id!r} is run {seen[run_id]}'s too: give every run its own id",
-                    )
-                ]
-            )
-            runs.append(_refused(index, run_id, problem))
-            continue
-        seen[run_id] = index
-        try:
-            request = PlanRequest.model_validate(item)
-            check_segment_count(request, max_segments)
-        except ValidationError as exc:
-            errors = [
-                error_field(e.get("loc", ()), str(e.get("msg", "")))
-                for e in exc.errors(include_url=False)
-            ]
-            runs.append(_refused(index, run_id, validation_problem(errors)))
-            continue
-        except ValueError as exc:
-            runs.append(_refused(index, run_id, validation_problem([error_field((), str(exc))])))
-            continue
-        runs.append(RunInput(index, run_id, request))
+        run, wrong = _run_errors(index, number, item, seen, max_segments)
+        if run is not None:
+            runs.append(run)
+        else:
+            invalid += 1
+            errors += wrong
+    if errors:
+        first = errors[0]
+        more = f" (+{len(errors) - 1} more)" if len(errors) > 1 else ""
+        raise BatchRefused(
+            f"{invalid} of the batch's {len(objects)} runs are no valid requests, nothing was "
+            f"planned: run {first.field}: {first.message}{more}; correct them and send it again",
+            errors[:MAX_ERRORS],
+        )
     return runs
 
 
@@ -276,15 +279,11 @@ def plan_runs(
     stop: threading.Event | None = None,
 ) -> None:
     """Plan every run on the engine; `on_result` sees each result as it ends (with the plan
-    when there is one), the refused runs first. Returns when all have ended or `stop` is set."""
-    for run in runs:
-        if run.refused is not None:
-            on_result(run.refused, None)
-    by_index = {run.index: run for run in runs if run.request is not None}
+    when there is one). Returns when all have ended or `stop` is set."""
+    by_index = {run.index: run for run in runs}
     jobs = [
         (index, PlanJob(request=run.request, plan_id=uuid.uuid4().hex, time_limit_s=time_limit_s))
         for index, run in by_index.items()
-        if run.request is not None
     ]
     outcomes = engine.map(worker.run, jobs)
     try:

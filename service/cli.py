@@ -463,6 +463,8 @@ def _cmd_batch(args: argparse.Namespace) -> int:
             _read_text(path), args.max_runs or settings.batch_max_runs, settings.max_segments
         )
     except BatchRefused as exc:
+        for error in exc.errors[1:]:
+            print(f"eetc: run {error.field}: {error.message}", file=sys.stderr)
         raise InputError(f"{path}: {exc}") from exc
     plans_dir = Path(args.plans) if args.plans else None
     if plans_dir is not None:

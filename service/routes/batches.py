@@ -21,10 +21,8 @@ from service.problems import (
     UNAUTHORIZED,
     UNSUPPORTED_MEDIA_TYPE,
     VALIDATION,
-    FieldError,
     ProblemError,
     problem_responses,
-    validation_problem,
 )
 from service.runtime import store_unavailable
 from service.store import StoreError
@@ -105,8 +103,9 @@ async def submit_batch(
     request: Request, settings: SettingsDep, runtime: RuntimeDep
 ) -> JSONResponse:
     """202 with the batch's id: its runs are planned on the engine, each stored as a plan as it
-    ends. A run that is not a valid request is a failed result naming its field; only a batch
-    with no run, too many, or not JSON Lines is refused whole (422)."""
+    ends; a run without a plan is a failed result with its problem. A batch with no run, too
+    many, or any run that is no valid request is refused whole (422, each invalid run's field
+    as `K.path`, K its index from 0)."""
     _check_media_type(request)
     body = await request.body()
     try:
@@ -116,7 +115,9 @@ async def submit_batch(
     try:
         runs = read_runs(text, settings.batch_max_runs, settings.max_segments)
     except BatchRefused as exc:
-        raise validation_problem([FieldError(field="body", message=str(exc))]) from None
+        raise ProblemError(
+            VALIDATION, str(exc), errors=[e.model_dump() for e in exc.errors]
+        ) from None
     batches = runtime.batches
     assert batches is not None  # the runtime made it at start
     try:

@@ -74,13 +74,11 @@ def requests(request_factory: Callable[..., PlanRequest]) -> dict[str, PlanReque
 @pytest.fixture(scope="module")
 def batch(client: TestClient, requests: dict[str, PlanRequest]) -> dict[str, Any]:
     runs = [{"id": name, **r.model_dump(mode="json")} for name, r in requests.items()]
-    runs.insert(2, {"id": "broken", **{**runs[0], "id": "broken", "timetable": {}}})
-    no_id = requests["dry"].model_dump(mode="json")
-    runs.append(no_id)
+    runs.append(requests["dry"].model_dump(mode="json"))  # no id: its line number
     response = client.post("/batches", content=_jsonl(runs), headers=JSONL)
     assert response.status_code == 202, response.text
     accepted = response.json()
-    assert accepted["runs"] == len(runs) == 6 and accepted["status"] == "running"
+    assert accepted["runs"] == len(runs) == 5 and accepted["status"] == "running"
     assert response.headers["location"] == f"/batches/{accepted['batch_id']}"
     return wait_for(client, accepted["batch_id"])
 
@@ -91,16 +89,12 @@ def _by_id(report: dict[str, Any]) -> dict[str, dict[str, Any]]:
 
 def test_every_run_ends_and_the_summary_counts_them(batch: dict[str, Any]) -> None:
     assert batch["status"] == "done"
-    assert [r["index"] for r in batch["results"]] == list(range(6))
-    assert list(_by_id(batch)) == ["dry", "wet", "broken", "late", "conventional", "6"]
+    assert [r["index"] for r in batch["results"]] == list(range(5))
+    assert list(_by_id(batch)) == ["dry", "wet", "late", "conventional", "5"]
     summary = batch["summary"]
-    assert (summary["runs"], summary["ended"], summary["planned"], summary["failed"]) == (
-        6,
-        6,
-        4,
-        2,
-    )
-    assert summary["failures_by_kind"] == {"infeasible": 1, "validation": 1}
+    counts = (summary["runs"], summary["ended"], summary["planned"], summary["failed"])
+    assert counts == (5, 5, 4, 1)
+    assert summary["failures_by_kind"] == {"infeasible": 1}
     planned = [r["energy_kwh"] for r in batch["results"] if r["status"] == "planned"]
     assert summary["total_energy_kwh"] == pytest.approx(sum(planned))
     assert summary["mean_energy_kwh"] == pytest.approx(sum(planned) / 4)
@@ -118,7 +112,7 @@ def test_batch_energies_are_the_plan_answers(
         assert results[name]["energy_kwh"] == pytest.approx(single.json()["energy_kwh"], rel=1e-9)
         assert results[name]["running_time_s"] == pytest.approx(single.json()["running_time_s"])
         assert results[name]["segments"] == single.json()["segments"]
-    assert results["6"]["energy_kwh"] == pytest.approx(results["dry"]["energy_kwh"], rel=1e-9)
+    assert results["5"]["energy_kwh"] == pytest.approx(results["dry"]["energy_kwh"], rel=1e-9)
     assert results["wet"]["energy_kwh"] > results["dry"]["energy_kwh"]
 
 
@@ -137,12 +131,22 @@ def test_an_infeasible_run_reports_its_minimum_running_time(
     assert problem["detail"] == single["detail"]
 
 
-def test_an_invalid_run_names_its_field(batch: dict[str, Any]) -> None:
-    broken = _by_id(batch)["broken"]
-    assert broken["status"] == "failed" and broken["failure"] == "validation"
-    assert broken["problem"]["status"] == 422
-    fields = {e["field"] for e in broken["problem"]["errors"]}
-    assert "timetable.running_time_s" in fields
+def test_a_batch_with_an_invalid_run_is_refused_naming_each(
+    client: TestClient, requests: dict[str, PlanRequest]
+) -> None:
+    dry = requests["dry"].model_dump(mode="json")
+    runs = [dry, {**dry, "timetable": {}}, dry, {**dry, "id": 7}]
+    problem = assert_problem(
+        client.post("/batches", content=_jsonl(runs) + "{not json\n", headers=JSONL),
+        422,
+        "validation",
+    )
+    fields = [e["field"] for e in problem["errors"]]
+    assert fields == ["1.timetable.running_time_s", "3.id", "4"]
+    assert problem["errors"][0]["message"].startswith("line 2: ")
+    assert problem["errors"][2]["message"].startswith("line 5: not JSON")
+    assert problem["detail"].startswith("3 of the batch's 5 runs are no valid requests")
+    assert "run 1.timetable.running_time_s: line 2: " in problem["detail"]
 
 
 def test_a_batch_plan_is_stored_and_replans(client: TestClient, batch: dict[str, Any]) -> None:
@@ -176,17 +180,15 @@ def test_a_json_array_is_a_batch_too(client: TestClient, requests: dict[str, Pla
     assert report["results"][0]["status"] == "planned"
 
 
-def test_duplicate_ids_fail_the_later_run(
+def test_duplicate_ids_refuse_the_batch(
     client: TestClient, requests: dict[str, PlanRequest]
 ) -> None:
     run = {"id": "a", **requests["dry"].model_dump(mode="json")}
-    response = client.post("/batches", content=_jsonl([run, run]), headers=JSONL)
-    report = wait_for(client, response.json()["batch_id"])
-    first, second = report["results"]
-    assert first["status"] == "planned"
-    assert second["failure"] == "validation"
-    assert second["problem"]["errors"][0]["field"] == "id"
-    assert "give every run its own id" in second["problem"]["detail"]
+    problem = assert_problem(
+        client.post("/batches", content=_jsonl([run, run]), headers=JSONL), 422, "validation"
+    )
+    assert problem["errors"][0]["field"] == "1.id"
+    assert "give every run its own id" in problem["errors"][0]["message"]
 
 
 @pytest.mark.parametrize(

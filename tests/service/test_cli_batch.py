@@ -104,6 +104,7 @@ def test_a_batch_where_every_run_plans_exits_0(
         ("", [], "holds no run"),
         ("[{", [], "not a JSON array"),
         ("{}\n{}\n", ["--max-runs", "1"], "2 runs, above the limit of 1"),
+        ("{}\n", [], "run 0.line: line 1: Field required"),
     ],
 )
 def test_a_timetable_that_cannot_be_read_is_invalid_input(
