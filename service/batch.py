@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import json
 import logging
+import os
+import socket
 import threading
 import time
 import uuid
@@ -35,6 +37,10 @@ log = logging.getLogger(__name__)
 MAX_ID_CHARS = 200
 MAX_ERRORS = 100
 """Invalid runs a refusal lists (it counts them all)."""
+HEARTBEAT_S = 5.0
+"""How often a replica marks its running batches alive in the store (s)."""
+STALE_AFTER_S = 30.0
+"""A running batch unmarked for this long lost its replica (killed outright): `interrupted`."""
 ENGINE_FAILURE = "engine"
 """Failure kind of a run the engine could not run (its worker lost, say)."""
 
@@ -97,6 +103,10 @@ class BatchState(BaseModel):
     started_at: float
     """Unix time (s)."""
     finished_at: float | None = None
+    heartbeat_at: float | None = None
+    """When the replica running it last marked it alive (Unix time, s)."""
+    replica: str = ""
+    """The replica running it (host and pid)."""
 
 
 class BatchAccepted(BaseModel):
@@ -112,7 +122,8 @@ class BatchReport(BaseModel):
 
     batch_id: str
     status: Literal["running", "done", "interrupted"] = Field(
-        description="`interrupted`: the replica running it stopped; the ended runs are kept."
+        description="`interrupted`: the replica running it stopped, or has not been heard of "
+        "for 30 s; the ended runs are kept: submit the others again."
     )
     engine: str
     summary: BatchSummary
@@ -288,10 +299,10 @@ def plan_runs(
     outcomes = engine.map(worker.run, jobs)
     try:
         for outcome in outcomes:
+            if stop is not None and stop.is_set():
+                return  # what ends now is the stop's doing, not the run's
             result = result_of(by_index[outcome.index], outcome)
             on_result(result, outcome.result if isinstance(outcome.result, Solved) else None)
-            if stop is not None and stop.is_set():
-                return
     finally:
         outcomes.close()
 
@@ -330,10 +341,15 @@ def report(stored: StoredBatch) -> BatchReport:
     results = [
         BatchRunResult.model_validate_json(stored.results[k]) for k in sorted(stored.results)
     ]
-    end = state.finished_at if state.finished_at is not None else time.time()
+    now = time.time()
+    end = state.finished_at if state.finished_at is not None else now
+    status = state.status
+    last_seen = state.heartbeat_at if state.heartbeat_at is not None else state.started_at
+    if status == "running" and now - last_seen > STALE_AFTER_S:
+        status, end = "interrupted", last_seen
     return BatchReport(
         batch_id=stored.batch.batch_id,
-        status=state.status,
+        status=status,
         engine=state.engine,
         summary=summarize(state.runs, results, end - state.started_at),
         results=results,
@@ -343,36 +359,65 @@ def report(stored: StoredBatch) -> BatchReport:
 class BatchRunner:
     """The service's batches: each runs in a thread of its own on one shared engine (started at
     the first batch), writing every plan and result to the store as it ends, so that any
-    replica on the same store answers GET /batches/{id}."""
+    replica on the same store answers GET /batches/{id}; a heartbeat marks the running ones
+    alive every `HEARTBEAT_S`."""
 
     def __init__(self, store: PlanStore, address: str | None, workers: int) -> None:
         self.store = store
         self.address = address
         self.workers = workers
+        self.replica = f"{socket.gethostname()}:{os.getpid()}"
         self._engine: Engine | None = None
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
+        self._running: dict[str, BatchState] = {}
+        self._state_lock = threading.Lock()
+        """Held while a batch's state is written: a heartbeat never follows its last write."""
+        self._heartbeat: threading.Thread | None = None
 
     def engine(self) -> Engine:
         """The engine, started or reached at the first call (`EngineUnavailable` if it cannot)."""
         with self._lock:
             if self._engine is None:
                 self._engine = Engine(self.address, self.workers).start()
+            if self._heartbeat is None:
+                self._heartbeat = threading.Thread(
+                    target=self._beat, name="batch-heartbeat", daemon=True
+                )
+                self._heartbeat.start()
             return self._engine
+
+    def _write(self, batch_id: str, state: BatchState) -> None:
+        self.store.put_batch(BatchRecord(batch_id, state.started_at, state.model_dump_json()))
+
+    def _beat(self) -> None:
+        while not self._stop.wait(HEARTBEAT_S):
+            with self._state_lock:
+                for batch_id, state in list(self._running.items()):
+                    alive = state.model_copy(update={"heartbeat_at": time.time()})
+                    try:
+                        self._write(batch_id, alive)
+                    except StoreError as exc:
+                        log.error("batch %s: its heartbeat was not stored: %s", batch_id, exc)
 
     def submit(self, runs: Sequence[RunInput], time_limit_s: float) -> BatchAccepted:
         """Store a new batch and start planning it; `StoreError` when it cannot be stored."""
         engine = self.engine()
         batch_id = uuid.uuid4().hex
+        now = time.time()
         state = BatchState(
             runs=len(runs),
             ids=[run.id for run in runs],
             status="running",
             engine=engine.description,
-            started_at=time.time(),
+            started_at=now,
+            heartbeat_at=now,
+            replica=self.replica,
         )
-        self.store.put_batch(BatchRecord(batch_id, state.started_at, state.model_dump_json()))
+        with self._state_lock:
+            self._write(batch_id, state)
+            self._running[batch_id] = state
         thread = threading.Thread(
             target=self._run,
             args=(engine, batch_id, state, runs, time_limit_s),
@@ -404,21 +449,26 @@ class BatchRunner:
             plan_runs(engine, runs, time_limit_s, on_result, self._stop)
             status = "interrupted" if self._stop.is_set() else "done"
         except Exception:
-            log.exception("batch %s stopped", batch_id)
-        finished = state.model_copy(update={"status": status, "finished_at": time.time()})
-        try:
-            self.store.put_batch(
-                BatchRecord(batch_id, state.started_at, finished.model_dump_json())
-            )
-        except StoreError as exc:
-            log.error("batch %s: its end was not stored: %s", batch_id, exc)
+            if not self._stop.is_set():
+                log.exception("batch %s stopped", batch_id)
+        now = time.time()
+        finished = state.model_copy(
+            update={"status": status, "finished_at": now, "heartbeat_at": now}
+        )
+        with self._state_lock:
+            self._running.pop(batch_id, None)
+            try:
+                self._write(batch_id, finished)
+            except StoreError as exc:
+                log.error("batch %s: its end was not stored: %s", batch_id, exc)
 
     def close(self, timeout_s: float = 10.0) -> None:
-        """Stop the running batches (their ended runs stay stored) and the engine."""
+        """Stop the running batches (their ended runs stay stored, their state `interrupted`)
+        and the engine."""
         self._stop.set()
+        with self._lock:
+            engine, self._engine = self._engine, None
+        if engine is not None:
+            engine.close()  # the batches' waits for their next result end
         for thread in self._threads:
             thread.join(timeout_s)
-        with self._lock:
-            if self._engine is not None:
-                self._engine.close()
-                self._engine = None

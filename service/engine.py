@@ -131,7 +131,8 @@ class Engine:
                     outcome = Outcome(index, None, f"{type(exc).__name__}: {exc}")
                 yield outcome
         finally:
-            self._client.cancel([f for f in futures if not f.done()])
+            if self._client is not None:  # not closed meanwhile
+                self._client.cancel([f for f in futures if not f.done()])
 
     def close(self) -> None:
         """Disconnect; a local cluster is stopped."""

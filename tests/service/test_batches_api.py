@@ -288,3 +288,48 @@ def test_the_service_runs_batches_on_a_cluster_address(
     results = _by_id(report)
     assert results["dry"]["energy_kwh"] == pytest.approx(single.json()["energy_kwh"], rel=1e-9)
     assert results["late"]["problem"]["minimum_running_time_s"] > INFEASIBLE_RUNNING_TIME_S
+
+
+def test_a_service_stopped_mid_batch_leaves_it_interrupted(tmp_path: Path) -> None:
+    from service.examples import EXAMPLES_DIR
+
+    store = tmp_path / "plans.sqlite3"
+    settings = Settings(plan_store_path=str(store), max_concurrent_solves=1, batch_workers=1)
+    long_run = json.loads((EXAMPLES_DIR / "line_100km_wet.json").read_text())
+    body = _jsonl([long_run] * 8)
+    with TestClient(create_app(settings), raise_server_exceptions=False) as client:
+        batch_id = client.post("/batches", content=body, headers=JSONL).json()["batch_id"]
+        deadline = time.monotonic() + POLL_TIMEOUT_S
+        while not client.get(f"/batches/{batch_id}").json()["results"]:
+            assert time.monotonic() < deadline, "no run ended"
+            time.sleep(0.1)
+    # The service stopped with runs left; another on the same store reads what it kept.
+    with TestClient(create_app(settings), raise_server_exceptions=False) as client:
+        report = client.get(f"/batches/{batch_id}").json()
+    assert report["status"] == "interrupted"
+    assert 1 <= report["summary"]["ended"] < 8
+    assert all(r["status"] == "planned" for r in report["results"])
+
+
+def test_a_batch_not_heard_of_for_a_while_is_interrupted(app: FastAPI, client: TestClient) -> None:
+    from service.batch import STALE_AFTER_S, BatchState
+    from service.store import BatchRecord
+    from tests.service.conftest import runtime_of
+
+    store = runtime_of(app).store
+    now = time.time()
+    for batch_id, seen in [("lost", now - STALE_AFTER_S - 60), ("alive", now - 1)]:
+        state = BatchState(
+            runs=3,
+            ids=["a", "b", "c"],
+            status="running",
+            engine="local Dask cluster",
+            started_at=now - 3_600,
+            heartbeat_at=seen,
+            replica="elsewhere:1",
+        )
+        store.put_batch(BatchRecord(batch_id, state.started_at, state.model_dump_json()))
+    lost = client.get("/batches/lost").json()
+    assert lost["status"] == "interrupted"
+    assert lost["summary"]["wall_time_s"] == pytest.approx(3_600 - STALE_AFTER_S - 60, abs=5)
+    assert client.get("/batches/alive").json()["status"] == "running"
