@@ -11,6 +11,7 @@ functions here.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
@@ -153,6 +154,10 @@ def problem_of(error: ProblemError) -> Problem:
 def _objects(text: str) -> list[tuple[int, Any]]:
     """(line number, parsed JSON or the JSON error) of every run in the text."""
     stripped = text.lstrip()
+    if stripped.startswith("{"):
+        # One request, perhaps spread over lines: a batch of one run.
+        with contextlib.suppress(json.JSONDecodeError):
+            return [(1, json.loads(text))]
     if stripped.startswith("["):
         try:
             items = json.loads(text)

@@ -96,7 +96,7 @@ class Engine:
             else:
                 self._client = Client(self.address, timeout=CONNECT_TIMEOUT_S)
             self._client.run(warm_worker)
-        except (OSError, TimeoutError) as exc:
+        except Exception as exc:  # unreachable, refused, or no scheduler address at all
             self.close()
             where = self.address or "the local cluster"
             raise EngineUnavailable(f"the Dask engine at {where} cannot be used ({exc})") from exc

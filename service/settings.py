@@ -22,6 +22,10 @@ TEST_PROFILE: dict[str, Any] = {
 (any setting given explicitly still wins)."""
 
 
+CLUSTER_SCHEMES = ("tcp", "tls", "ws", "wss")
+"""What a Dask scheduler's address starts with."""
+
+
 class Settings(BaseSettings):
     """Everything the service reads from its environment (`EETC_PORT=9000`, …)."""
 
@@ -90,6 +94,16 @@ class Settings(BaseSettings):
         ):
             raise ValueError(
                 "EETC_STORE_URL must start with sqlite:/// (a file) or postgresql:// (a server)"
+            )
+        return self
+
+    @model_validator(mode="after")
+    def _check_batch_cluster(self) -> Settings:
+        scheme, sep, rest = (self.batch_cluster or "tcp://h").partition("://")
+        if not sep or scheme not in CLUSTER_SCHEMES or not rest:
+            raise ValueError(
+                f"EETC_BATCH_CLUSTER = {self.batch_cluster!r}: give a Dask scheduler's address, "
+                "tcp://HOST:PORT (or tls://, ws://, wss://)"
             )
         return self
 

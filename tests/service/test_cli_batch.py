@@ -142,3 +142,26 @@ def test_a_batch_on_a_cluster_address(
     assert main(["batch", str(timetable), "-o", str(out), "--cluster", scheduler]) == 3
     _assert_results(_results(out))
     assert f"Dask scheduler {scheduler}" in capsys.readouterr().out
+
+
+def test_a_single_request_file_is_a_batch_of_one(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["batch", str(SHORT_LINE), "--workers", "1"]) == EXIT_OK  # pretty-printed JSON
+    assert capsys.readouterr().out.startswith("runs                1 (1 planned, 0 failed)")
+
+
+@pytest.mark.parametrize("address", ["scheduler:8786", "http://scheduler:8786", "tcp://"])
+def test_a_cluster_address_is_checked(address: str) -> None:
+    from pydantic import ValidationError
+
+    from service.settings import Settings
+
+    with pytest.raises(ValidationError, match="EETC_BATCH_CLUSTER"):
+        Settings(batch_cluster=address)
+    assert Settings(batch_cluster="tcp://127.0.0.1:8786").batch_cluster == "tcp://127.0.0.1:8786"
+
+
+def test_a_cluster_option_that_is_no_address_is_named(
+    timetable: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["batch", str(timetable), "--cluster", "no-such-scheme://x"]) == EXIT_ERROR
+    assert "no-such-scheme://x" in capsys.readouterr().err
