@@ -9,7 +9,8 @@ its minimum running time. Throughput counts the planned runs only; the engine's 
 (cluster, worker imports, bound caches) is excluded and printed.
 
 The engine's overhead per run is what a worker's wall time does not spend in the job:
-(workers × batch wall time − Σ job time in the workers) / runs; a no-op task's round trip is
+(workers × batch wall time − Σ job time in the workers) / runs (with several workers it takes in
+the idle tail while the last runs end); a no-op task's round trip, one at a time and in bulk, is
 printed beside it.
 
     python bench/batch.py                      # 200 runs, 1 and 2 workers
@@ -193,7 +194,7 @@ def main() -> None:
         )
 
     print(
-        f"\n{'where':<44}{'wall s':>8}{'runs/s':>8}{'start s':>9}{'overhead ms/run':>17}"
+        f"\n{'where':<52}{'wall s':>8}{'runs/s':>8}{'start s':>9}{'overhead ms/run':>17}"
         f"{'no-op ms':>10}{'bulk ms':>9}"
     )
     for where, wall, start, overhead, noop_ms, bulk in rows:
@@ -202,7 +203,7 @@ def main() -> None:
             return f"{'–':>{width}}" if v is None else f"{v:>{width}{fmt}}"
 
         print(
-            f"{where:<44}{wall:>8.2f}{args.runs / wall:>8.2f}{cell(start, 9, '.2f')}"
+            f"{where:<52}{wall:>8.2f}{args.runs / wall:>8.2f}{cell(start, 9, '.2f')}"
             f"{cell(overhead, 17, '.1f')}{cell(noop_ms, 10, '.2f')}{cell(bulk, 9, '.2f')}"
         )
     print(
