@@ -4,9 +4,8 @@ The input is JSON Lines of `PlanRequest`, one run a line, each with an optional 
 array of them), checked whole before anything is planned: a run that is no valid request refuses
 the batch, naming its line and field. A run that cannot be planned (an infeasible timetable with
 its `minimum_running_time_s`, a solver failure) is a result with its problem; it never stops the
-others. The CLI
-(`eetc batch`) and the service (`POST /batches`) read, run and summarise batches with the same
-functions here.
+others. The CLI (`eetc batch`) and the service (`POST /batches`) read, run and summarise batches
+with the same functions here.
 """
 
 from __future__ import annotations
