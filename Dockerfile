@@ -7,9 +7,9 @@ COPY pyproject.toml README.md requirements.lock ./
 COPY schemas schemas
 COPY solver solver
 COPY service service
-# A regular install at the locked versions: the bundled examples and the plan page travel as
-# package data, the page's chart library with the view extra.
-RUN python -m venv /opt/venv && /opt/venv/bin/pip install -c requirements.lock ".[view]"
+# A regular install at the locked versions (with the plan page's chart library, the PostgreSQL
+# store and the batch engine): the bundled examples and the plan page travel as package data.
+RUN python -m venv /opt/venv && /opt/venv/bin/pip install -c requirements.lock ".[view,postgres,cluster]"
 
 FROM python:3.11-slim
 ENV PATH=/opt/venv/bin:$PATH \

@@ -9,8 +9,8 @@ import logging
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
-from typing import TypeVar
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, TypeVar
 
 import anyio
 
@@ -30,8 +30,11 @@ from service.problems import (
 )
 from service.settings import Settings
 from service.solving import Overloaded, SolverPool, SolverUnavailable
-from service.store import PlanRecord, PlanStore, SqlitePlanStore, StoreError
+from service.store import PlanRecord, PlanStore, StoreError, open_store
 from service.worker import Failed, FailureKind, PlanJob, Solved
+
+if TYPE_CHECKING:
+    from service.batch import BatchRunner
 
 NOT_READY_RETRY_S = 5
 log = logging.getLogger(__name__)
@@ -70,12 +73,14 @@ def store_unavailable(exc: StoreError, what: str) -> ProblemError:
 
 @dataclass
 class Runtime:
-    """The settings it started with, the plan store, the solver pool, the metrics."""
+    """The settings it started with, the plan store, the solver pool, the metrics, the batches
+    (on the distributed engine, started at the first batch)."""
 
     settings: Settings
     store: PlanStore
     pool: SolverPool
     metrics: ServiceMetrics
+    batches: BatchRunner | None = field(default=None)
 
     @classmethod
     async def start(cls, settings: Settings, metrics: ServiceMetrics) -> Runtime:
@@ -86,10 +91,11 @@ class Runtime:
         """
         runtime = cls(
             settings,
-            SqlitePlanStore(
-                settings.plan_store_path,
+            open_store(
+                settings.plan_store_url,
                 settings.plan_store_max_plans,
                 settings.plan_store_max_bytes,
+                settings.batch_store_max_batches,
             ),
             SolverPool(
                 settings.max_concurrent_solves,
@@ -99,6 +105,9 @@ class Runtime:
             ),
             metrics,
         )
+        from service.batch import BatchRunner
+
+        runtime.batches = BatchRunner(runtime.store, settings.batch_cluster, settings.batch_workers)
         try:
             metrics.start()
             await runtime.pool.start()
@@ -111,15 +120,20 @@ class Runtime:
             log.error("%s", problem.detail)
         return runtime
 
-    async def probe_store(self) -> None:
-        """503 `…/store-unavailable` unless the store writes, reads and deletes a probe."""
+    async def probe_store(self) -> int:
+        """The plans the store holds; 503 `…/store-unavailable` unless it writes, reads and
+        deletes a probe."""
         try:
             await anyio.to_thread.run_sync(self.store.probe)
+            return await anyio.to_thread.run_sync(self.store.count)
         except StoreError as exc:
             raise store_unavailable(exc, "the plan store fails its write probe") from None
 
     async def stop(self) -> None:
-        """Stop the solver processes after their running solves, close the store and metrics."""
+        """Stop the batches and the solver processes after their running solves, close the
+        store and metrics."""
+        if self.batches is not None:
+            await anyio.to_thread.run_sync(self.batches.close)
         await anyio.to_thread.run_sync(self.pool.close)
         self.store.close()
         self.metrics.close()

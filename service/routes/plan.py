@@ -143,7 +143,7 @@ async def plan_run(
 @router.get(
     "/plans/{plan_id}",
     name="stored_plan",
-    summary="A stored plan by its plan_id, as /plan or /replan answered it",
+    summary="A stored plan by its plan_id, as /plan, /replan or a batch answered it",
     response_model=PlanResponse,
     responses=problem_responses(
         UNAUTHORIZED, VALIDATION, NOT_FOUND, STORE_UNAVAILABLE, INTERNAL, BUSY
