@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from functools import cache, cached_property
+from functools import cache, cached_property, lru_cache
 from types import ModuleType
 from typing import Any
 
@@ -193,7 +193,16 @@ def creep_for_force(
     return out
 
 
+@lru_cache(maxsize=64)
 def mode_masks(conditions: tuple[RailCondition, ...]) -> dict[RailCondition, np.ndarray]:
-    """A boolean mask over the segments for each rail condition present."""
-    labels = np.array([c.value for c in conditions])
-    return {c: labels == c.value for c in RailCondition if c.value in set(labels)}
+    """A boolean mask over the segments for each rail condition present (read-only arrays:
+    a mesh asks for its masks many times)."""
+    index = {c: k for k, c in enumerate(RailCondition)}
+    codes = np.fromiter((index[c] for c in conditions), int, len(conditions))
+    out = {}
+    for c in RailCondition:
+        mask = codes == index[c]
+        if mask.any():
+            mask.flags.writeable = False
+            out[c] = mask
+    return out

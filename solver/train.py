@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
@@ -31,6 +31,11 @@ class Envelope:
     intercepts: np.ndarray
     hyperbola_a: np.ndarray
     hyperbola_c: np.ndarray
+    _masks: dict[tuple[bytes, bytes], tuple[np.ndarray, np.ndarray]] = field(
+        default_factory=dict, init=False, repr=False, compare=False
+    )
+    """`binding_between` answers by their speed ranges: a plan's terms, checks and settling
+    ask the same ones several times."""
 
     def limit(self, v_mps: np.ndarray | float) -> np.ndarray:
         """Largest force (N) at speed v (m/s)."""
@@ -48,6 +53,16 @@ class Envelope:
     ) -> tuple[np.ndarray, np.ndarray]:
         """Which branches are the envelope somewhere in [lo, hi] (per entry): (line, hyperbola)
         masks of shape (branches, entries)."""
+        key = (np.asarray(lo_mps, float).tobytes(), np.asarray(hi_mps, float).tobytes())
+        if key not in self._masks:
+            if len(self._masks) > 16:
+                self._masks.clear()
+            self._masks[key] = self._binding_between(np.asarray(lo_mps), np.asarray(hi_mps))
+        return self._masks[key]
+
+    def _binding_between(
+        self, lo_mps: np.ndarray, hi_mps: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
         share = np.linspace(0.0, 1.0, 33)[None, :]
         v = np.maximum(lo_mps[:, None] + (hi_mps - lo_mps)[:, None] * share, 1e-3)
         lines = self.slopes[:, None, None] * v[None] + self.intercepts[:, None, None]
@@ -64,6 +79,15 @@ class Envelope:
         Returns boolean masks of shape (branches, segments); a branch that lies above the others
         everywhere on the segment's speed range adds only rows to the problem.
         """
+        v_max = np.asarray(v_max_mps, float)
+        key = (b"", v_max.tobytes())
+        if key not in self._masks:
+            if len(self._masks) > 16:
+                self._masks.clear()
+            self._masks[key] = self._binding(v_max)
+        return self._masks[key]
+
+    def _binding(self, v_max_mps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         limits, inverse = np.unique(v_max_mps, return_inverse=True)
         grid = np.linspace(0.0, 1.0, 257)[None, :] * limits[:, None]
         v = np.maximum(grid, 1e-3)
