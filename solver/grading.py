@@ -34,6 +34,8 @@ BRAKING_MPS2 = 0.05
 """Deceleration (m/s²) of the standing plan with a braking force that marks a braking zone."""
 BRAKING_FORCE_SHARE = 0.05
 """A braking force, as a share of the plan's largest force: less is coasting."""
+GRIPPING_SHARE = 0.5
+"""A rail force, as a share of the grip at a rail-condition change, that makes the change matter."""
 PLANNING_BRAKE_MPS2 = 0.5
 """Deceleration (m/s²) that sizes the braking zone before a lower limit without a standing plan."""
 ACCELERATING_MPS2 = 0.02
@@ -133,6 +135,23 @@ def planned_departure_zones(
         (x, x + min(v**2 / (2 * PLANNING_ACCEL_MPS2), STOP_ZONE_MAX_M))
         for x, v in zip(stops_m, limit_after_mps, strict=True)
     ]
+
+
+def gripping_changes(
+    changes_m: tuple[float, ...],
+    mid_m: np.ndarray,
+    force_n: np.ndarray,
+    grip_n: np.ndarray,
+) -> tuple[float, ...]:
+    """The rail-condition changes near which a plan asks the rail for `GRIPPING_SHARE` of the
+    grip or more (its rail forces and the grip of the worse side per segment midpoint, N): where
+    a plan cruises or coasts across a change, the adhesion there decides nothing."""
+    kept = []
+    for x in changes_m:
+        near = np.abs(mid_m - x) <= AROUND_CHANGE_M
+        if not near.any() or np.max(np.abs(force_n[near]) / grip_n[near]) >= GRIPPING_SHARE:
+            kept.append(x)
+    return tuple(kept)
 
 
 def limit_braking_zones(

@@ -9,12 +9,15 @@ import numpy as np
 
 from schemas.plan import CoarseSpan, PlanRequest, PlanStatus, StopTime
 from schemas.replan import ReplanMesh, ReplanOptions, RunState
+from solver.adhesion import adhesion_coefficient_max
 from solver.bounds import DEFAULT_CACHE, BoundsCache
 from solver.errors import InfeasibleKind, ProgramInfeasible
 from solver.feasibility import route_of
 from solver.grading import (
+    AROUND_CHANGE_M,
     Grading,
     braking_zones,
+    gripping_changes,
     limit_braking_zones,
     planned_departure_zones,
     replan_grading,
@@ -24,7 +27,7 @@ from solver.horizon import horizon_of
 from solver.mesh import Mesh
 from solver.planner import GRADE_BELOW_MPS, PlanOutcome, plan, without_windows
 from solver.runstate import RunStart, StandingPlan
-from solver.train import TrainModel
+from solver.train import G, TrainModel
 
 COARSE_SHARE = 1.5
 """A segment longer than this many times the request's segment length is reported coarse."""
@@ -153,22 +156,30 @@ def graded(request: PlanRequest, start_m: float, standing: StandingPlan | None) 
     limit = route.limit_mps(probe)
     tt = request.timetable
     stops = tuple(s.position_m for s in tt.stops if start_m < s.position_m < end_m)
+    every = {x for span in request.rail_conditions for x in (span.start_m, span.end_m)}
+    changes = tuple(sorted(x for x in every if start_m < x < end_m))
     if standing is not None and standing.limits_unchanged_under(route):
         mid, speed = standing.segment_mid_m, standing.speed_mps
         braking = braking_zones(mid, speed, standing.force_n)
         ends = (*stops, end_m) if tt.end_speed_kmh / 3.6 < GRADE_BELOW_MPS else stops
         around_stops = stop_zones(mid, speed, ends)
+        # The grip at each midpoint under the worse of the conditions around it, now.
+        worse = np.minimum(
+            adhesion_coefficient_max(speed, route.conditions(mid - AROUND_CHANGE_M)),
+            adhesion_coefficient_max(speed, route.conditions(mid + AROUND_CHANGE_M)),
+        )
+        grip = request.options.safety_factor * worse * train.powered_mass_kg * G
+        changes = gripping_changes(changes, mid, standing.force_n, grip)
     else:
         braking = limit_braking_zones(probe, limit)
         around_stops = planned_departure_zones(stops, list(route.limit_mps(np.array(stops) + 1.0)))
-    changes = {x for span in request.rail_conditions for x in (span.start_m, span.end_m)}
     return replan_grading(
         fine_m,
         start_m,
         end_m,
         stops_m=stops,
         end_stops=tt.end_speed_kmh / 3.6 < GRADE_BELOW_MPS,
-        condition_changes_m=tuple(sorted(x for x in changes if start_m < x < end_m)),
+        condition_changes_m=changes,
         braking_m=braking,
         around_stops_m=around_stops,
     )
