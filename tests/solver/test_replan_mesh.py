@@ -215,3 +215,10 @@ def test_inline_horizon_replan_takes_its_price_from_a_coarse_plan_of_the_rest(
     x0 = out.profile.nodes.position_m[0]
     near = np.linspace(x0, x0 + NEAR_M, 201)
     assert np.max(np.abs(_speed_kmh(out, near) - _speed_kmh(uniform, near))) < 2.0
+
+
+def test_both_backends_read_the_same_time_price() -> None:
+    direct = plan(_request("short_line.json")).response
+    cvxpy = plan(_request("short_line.json", backend="cvxpy")).response
+    assert direct.time_price_kwh_per_s is not None and cvxpy.time_price_kwh_per_s is not None
+    assert cvxpy.time_price_kwh_per_s == pytest.approx(direct.time_price_kwh_per_s, rel=0.02)
