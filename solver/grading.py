@@ -1,4 +1,4 @@
-"""Where a re-plan needs fine segments, and how fast they may grow between (docs/model.md §1).
+"""Where a re-plan needs fine segments, and how fast they may grow between (docs/model.md §1.2).
 
 A re-plan's next kilometres are what the driver follows now, and a plan is only as good as its
 mesh where the speed turns quickly: braking, the approach to a stop, the start from one, a change
@@ -46,6 +46,9 @@ STOP_ZONE_MAX_M = 12_000.0
 is as exact on coarse segments."""
 PLANNING_ACCEL_MPS2 = 0.3
 """Mean acceleration (m/s²) that sizes a start from a stop without a standing plan."""
+MAX_SAMPLES = 50_000
+"""Positions at most where the segment length is integrated (memory stays bounded for a fine
+segment length on a long line)."""
 
 
 @dataclass(frozen=True)
@@ -59,18 +62,22 @@ class Grading:
 
     def size_m(self, s_m: np.ndarray) -> np.ndarray:
         """The target segment length at positions `s_m` (m)."""
+        longest = max(COARSEST_M, self.fine_m)
         if not len(self.zones_m):
-            return np.full(len(s_m), COARSEST_M)
-        a, b = self.zones_m[:, 0], self.zones_m[:, 1]
-        gap = np.maximum(0.0, np.maximum(a[None, :] - s_m[:, None], s_m[:, None] - b[None, :]))
-        h = self.fine_m + (GROWTH - 1.0) * gap.min(axis=1)
-        return np.minimum(h, max(COARSEST_M, self.fine_m))
+            return np.full(len(s_m), longest)
+        a, b = _union(self.zones_m)
+        k = np.searchsorted(a, s_m, side="right") - 1  # the last zone starting at or before s
+        behind = np.where(k >= 0, s_m - b[np.maximum(k, 0)], np.inf)
+        ahead = np.where(k + 1 < len(a), a[np.minimum(k + 1, len(a) - 1)] - s_m, np.inf)
+        gap = np.maximum(np.minimum(behind, ahead), 0.0)
+        return np.minimum(self.fine_m + (GROWTH - 1.0) * gap, longest)
 
     def nodes_m(self, cuts_m: np.ndarray) -> np.ndarray:
         """Nodes between and at the `cuts_m` (sorted, both ends included): each piece gets
         round(∫ ds / h) segments (at least one, none above `COARSEST_M`), placed where that
         integral grows evenly."""
-        s = np.unique(np.r_[cuts_m, np.arange(cuts_m[0], cuts_m[-1], self.fine_m / 2)])
+        step = max(self.fine_m / 2, (cuts_m[-1] - cuts_m[0]) / MAX_SAMPLES)
+        s = np.unique(np.r_[cuts_m, np.arange(cuts_m[0], cuts_m[-1], step)])
         inv = 1.0 / self.size_m(s)
         cum = np.r_[0.0, np.cumsum(0.5 * (inv[1:] + inv[:-1]) * np.diff(s))]
         at_cuts = np.interp(cuts_m, s, cum)
@@ -80,6 +87,15 @@ class Grading:
             k = max(1, round(cb - ca), int(np.ceil((b - a) / longest)))
             parts.append(np.interp(ca + (cb - ca) * np.arange(k) / k, cum, s))
         return np.concatenate([*parts, cuts_m[-1:]])
+
+
+def _union(zones_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Overlapping (start, end) rows merged: the starts and ends of disjoint zones, sorted."""
+    order = np.argsort(zones_m[:, 0])
+    starts, ends = zones_m[order, 0], np.maximum.accumulate(zones_m[order, 1])
+    first = np.r_[True, starts[1:] > ends[:-1]]
+    last = np.r_[first[1:], True]
+    return starts[first], ends[last]
 
 
 def _spans(mask: np.ndarray, start_m: np.ndarray, end_m: np.ndarray) -> list[tuple[float, float]]:

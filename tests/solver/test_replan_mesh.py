@@ -15,7 +15,7 @@ import pytest
 from schemas.plan import PlanRequest, PlanResponse
 from schemas.replan import ReplanOptions, RunState
 from service.examples import EXAMPLES_DIR
-from solver.grading import COARSEST_M, GROWTH, Grading
+from solver.grading import COARSEST_M, GROWTH, MAX_SAMPLES, Grading
 from solver.planner import PlanOutcome, plan
 from solver.replan import replan
 from solver.runstate import StandingPlan
@@ -108,6 +108,19 @@ def test_grading_grows_geometrically_from_its_zones() -> None:
     after = nodes[1:-1] > 2_000.0
     assert ratio[after].max() < GROWTH * 1.1  # no jump above the growth, but where a cut falls
     assert {0.0, 1_000.0, 2_000.0, 30_000.0} <= set(nodes.tolist())
+
+
+def test_grading_of_many_overlapping_zones_on_a_long_line_stays_bounded() -> None:
+    """Hundreds of overlapping zones and a 1 m segment on 2 000 km: the zones merge and the
+    integral is sampled at most `MAX_SAMPLES` times, so this stays small and quick."""
+    starts = np.arange(0.0, 2_000_000.0, 4_000.0)
+    zones = np.c_[starts, starts + 5_000.0]  # every zone overlaps the next: one zone in all
+    g = Grading(1.0, zones)
+    # The last zone ends at 2 001 000 m: 9 km on, h = 1 + 0.15 · 9 000.
+    assert g.size_m(np.array([1_000_000.0, 2_010_000.0])) == pytest.approx([1.0, 1.0 + 1_350.0])
+    nodes = g.nodes_m(np.array([1_000_000.0, 2_100_000.0]))
+    assert 0 < len(nodes) <= MAX_SAMPLES + 2
+    assert np.diff(nodes).max() <= COARSEST_M + 1e-6
 
 
 def test_graded_replan_matches_the_uniform_one_near_the_train_and_over_the_rest(
