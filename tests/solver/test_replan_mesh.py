@@ -110,17 +110,21 @@ def test_grading_grows_geometrically_from_its_zones() -> None:
     assert {0.0, 1_000.0, 2_000.0, 30_000.0} <= set(nodes.tolist())
 
 
-def test_grading_of_many_overlapping_zones_on_a_long_line_stays_bounded() -> None:
-    """Hundreds of overlapping zones and a 1 m segment on 2 000 km: the zones merge and the
-    integral is sampled at most `MAX_SAMPLES` times, so this stays small and quick."""
+def test_grading_of_many_zones_on_a_long_line_stays_bounded() -> None:
+    """Overlapping zones merge, and on 2 000 km with a 1 m segment the integral is sampled at
+    most `MAX_SAMPLES` times (memory stays small): 500 short zones 4 km apart."""
     starts = np.arange(0.0, 2_000_000.0, 4_000.0)
-    zones = np.c_[starts, starts + 5_000.0]  # every zone overlaps the next: one zone in all
+    zones = np.r_[np.c_[starts, starts + 100.0], np.c_[starts + 50.0, starts + 100.0]]
     g = Grading(1.0, zones)
-    # The last zone ends at 2 001 000 m: 9 km on, h = 1 + 0.15 · 9 000.
-    assert g.size_m(np.array([1_000_000.0, 2_010_000.0])) == pytest.approx([1.0, 1.0 + 1_350.0])
-    nodes = g.nodes_m(np.array([1_000_000.0, 2_100_000.0]))
-    assert 0 < len(nodes) <= MAX_SAMPLES + 2
+    assert g.size_m(np.array([50.0, 2_100.0])) == pytest.approx([1.0, 1.0 + 0.15 * 1_900.0])
+    cuts = np.array([0.0, 1_000_000.0, 2_000_000.0])
+    nodes = g.nodes_m(cuts)
+    assert set(cuts.tolist()) <= set(nodes.tolist()) and np.all(np.diff(nodes) > 0)
     assert np.diff(nodes).max() <= COARSEST_M + 1e-6
+    # About 100 fine segments a zone and about 2 × (1/0.15) ln(1 + 0.15 · 1 950) growing ones.
+    per_zone = 100 + 2 * np.log(1 + 0.15 * 1_950) / 0.15
+    assert len(nodes) == pytest.approx(500 * per_zone, rel=0.25)
+    assert MAX_SAMPLES < len(nodes)  # finer than the sampling, as asked
 
 
 def test_graded_replan_matches_the_uniform_one_near_the_train_and_over_the_rest(
