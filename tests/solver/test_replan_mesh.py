@@ -124,7 +124,7 @@ def test_grading_of_many_zones_on_a_long_line_stays_bounded() -> None:
     # About 100 fine segments a zone and about 2 × (1/0.15) ln(1 + 0.15 · 1 950) growing ones.
     per_zone = 100 + 2 * np.log(1 + 0.15 * 1_950) / 0.15
     assert len(nodes) == pytest.approx(500 * per_zone, rel=0.25)
-    assert MAX_SAMPLES < len(nodes)  # finer than the sampling, as asked
+    assert len(nodes) > MAX_SAMPLES  # finer than the sampling, as asked
 
 
 def test_graded_replan_matches_the_uniform_one_near_the_train_and_over_the_rest(
