@@ -24,7 +24,8 @@ SQLITE_HEADER = b"SQLite format 3\x00"
 
 @dataclass(frozen=True)
 class PlanRecord:
-    """One stored plan: its request, its per-segment McCormick windows and its response (JSON)."""
+    """One stored plan: its request, what a re-plan takes from it (`windows_json`: its tangent
+    points, speeds and limits, `StandingPlan.stored`) and its response (JSON)."""
 
     plan_id: str
     request_json: str

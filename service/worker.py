@@ -173,7 +173,10 @@ def run(job: PlanJob) -> Solved | Failed:
         timings_ms=response.timings_ms,
         response_json=response.model_dump_json(),
         request_json=job.request.model_dump_json(),
-        windows_json=json.dumps(outcome.windows),
+        # What a re-plan takes from the plan: its tangent points, speeds and limits, compact.
+        windows_json=json.dumps(
+            {"standing": StandingPlan.from_response(response, outcome.windows).stored()}
+        ),
         segments=response.segments,
         bound_cache_hit=all(b.from_cache for b in response.bounds) if response.bounds else None,
         window_cache_hit=response.bounds[0].windows_from_cache if response.bounds else None,

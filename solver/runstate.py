@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import base64
 from dataclasses import dataclass, field
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -71,6 +73,46 @@ class StandingPlan:
                 None
                 if response.time_price_kwh_per_s is None
                 else 3.6e6 * response.time_price_kwh_per_s
+            ),
+        )
+
+    ARRAYS: ClassVar[tuple[str, ...]] = (
+        "segment_mid_m",
+        "speed_mps",
+        "force_n",
+        "node_m",
+        "node_limit_mps",
+        "node_speed_mps",
+        "node_time_s",
+    )
+
+    def stored(self) -> dict[str, Any]:
+        """What the plan store keeps of it: the arrays as base64 float64 (a re-plan decodes
+        them in microseconds instead of parsing the stored response)."""
+        out: dict[str, Any] = {
+            k: base64.b64encode(np.asarray(getattr(self, k), "<f8").tobytes()).decode()
+            for k in self.ARRAYS
+        }
+        out.update(
+            stop_arrival_s=self.stop_arrival_s,
+            conditions=[c.value for c in self.conditions],
+            time_price_j_per_s=self.time_price_j_per_s,
+        )
+        return out
+
+    @classmethod
+    def from_stored(cls, data: dict[str, Any]) -> StandingPlan:
+        """The inverse of `stored`; raises KeyError or ValueError on anything else."""
+        arrays = {
+            k: np.frombuffer(base64.b64decode(data[k], validate=True), "<f8").copy()
+            for k in cls.ARRAYS
+        }
+        return cls(
+            **arrays,
+            stop_arrival_s={str(k): float(v) for k, v in data["stop_arrival_s"].items()},
+            conditions=tuple(RailCondition(c) for c in data["conditions"]),
+            time_price_j_per_s=(
+                None if data["time_price_j_per_s"] is None else float(data["time_price_j_per_s"])
             ),
         )
 

@@ -29,11 +29,16 @@ from solver.runstate import StandingPlan
 
 
 def standing_plan(record: PlanRecord) -> StandingPlan | None:
-    """The stored plan's speeds and forces, placing a re-plan's tangents (None if unreadable)."""
+    """The stored plan's speeds and forces, placing a re-plan's tangents: from its compact copy
+    in the store, else (a plan stored by an earlier release) from its response; None if
+    unreadable."""
     try:
+        windows = json.loads(record.windows_json)
+        if "standing" in windows:
+            return StandingPlan.from_stored(windows["standing"])
         response = PlanResponse.model_validate_json(record.response_json)
-        return StandingPlan.from_response(response, json.loads(record.windows_json))
-    except (ValidationError, ValueError):
+        return StandingPlan.from_response(response, windows)
+    except (ValidationError, ValueError, KeyError, TypeError):  # binascii.Error is a ValueError
         return None
 
 

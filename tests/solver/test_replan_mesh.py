@@ -239,3 +239,16 @@ def test_both_backends_read_the_same_time_price() -> None:
     cvxpy = plan(_request("short_line.json", backend="cvxpy")).response
     assert direct.time_price_kwh_per_s is not None and cvxpy.time_price_kwh_per_s is not None
     assert cvxpy.time_price_kwh_per_s == pytest.approx(direct.time_price_kwh_per_s, rel=0.02)
+
+
+def test_the_standing_plan_survives_the_store_unchanged(
+    standing: tuple[PlanRequest, PlanOutcome],
+) -> None:
+    _, planned = standing
+    before = StandingPlan.from_response(planned.response, planned.windows)
+    after = StandingPlan.from_stored(json.loads(json.dumps(before.stored())))
+    for name in StandingPlan.ARRAYS:
+        assert np.array_equal(getattr(before, name), getattr(after, name))
+    assert after.conditions == before.conditions
+    assert after.stop_arrival_s == before.stop_arrival_s
+    assert after.time_price_j_per_s == before.time_price_j_per_s
