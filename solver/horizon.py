@@ -115,8 +115,8 @@ def horizon_of(
     options: ReplanOptions,
     standing: StandingPlan | None,
     time_limit_s: float,
-) -> tuple[Horizon, float] | None:
-    """The horizon of a re-plan and the speed it ends at (m/s), or None for no horizon.
+) -> Horizon | None:
+    """The horizon of a re-plan, or None for no horizon.
 
     Raises `ProgramInfeasible` when the coarse plan of the rest finds the time too short (the
     caller then plans the whole rest, which says how late the train will be)."""
@@ -130,10 +130,10 @@ def horizon_of(
     route = route_of(request, TrainModel.from_spec(request.train_spec))
     speed = min(_at(ref.node_speed_mps, ref, end_m), float(route.limit_mps(np.array([end_m]))[0]))
     beyond = float(ref.node_time_s[-1]) - _at(ref.node_time_s, ref, end_m)
-    horizon = Horizon(
+    return Horizon(
         end_m=end_m,
+        end_speed_mps=speed,
         price_j_per_s=max(ref.time_price_j_per_s, 0.0),
         time_left_s=running_time_s,
         beyond_s=beyond,
     )
-    return horizon, speed

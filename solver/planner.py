@@ -644,7 +644,6 @@ def plan(
     standing: StandingPlan | None = None,
     grading: Grading | None = None,
     horizon: Horizon | None = None,
-    horizon_end_speed_mps: float = 0.0,
 ) -> PlanOutcome:
     """Plan the run (or the rest of it from `start`) energy-optimally within the running time.
 
@@ -654,8 +653,8 @@ def plan(
     train allows instead of an error, with a warning (its speed-limit check fails).
     `standing`: the plan a re-plan replaces, whose speeds place the adhesion model's tangents.
     `grading`: segment lengths by position (a graded re-plan mesh) instead of uniform ones.
-    `horizon`: plan only to its end, at the end speed given in the timetable's place by
-    `horizon_end_speed_mps`, pricing the time instead of holding a running time.
+    `horizon`: plan only to its end, at its end speed, pricing the time instead of holding a
+    running time.
 
     Raises `ProgramInfeasible` (with the minimum running time where one exists),
     `NumericalSolverError`, `SolverTimeLimitError` or `DataError`; never returns an unchecked
@@ -679,7 +678,7 @@ def plan(
     )
     if horizon is not None:
         boundary = replace(
-            boundary, end_speed_mps=horizon_end_speed_mps, running_time_s=None, horizon=horizon
+            boundary, end_speed_mps=horizon.end_speed_mps, running_time_s=None, horizon=horizon
         )
     ctx.start_s, ctx.horizon = start.elapsed_s, horizon
     check_journey(request, ctx.train)

@@ -12,10 +12,13 @@ from solver.train import TrainModel
 
 @dataclass(frozen=True)
 class Horizon:
-    """A receding horizon: the program ends at `end_m`, short of the line end, and prices its
-    running time at `price_j_per_s` instead of holding it to a running time."""
+    """A receding horizon: the program ends at `end_m`, short of the line end, at
+    `end_speed_mps`, and prices its running time at `price_j_per_s` instead of holding it to a
+    running time."""
 
     end_m: float
+    end_speed_mps: float
+    """The reference plan's speed at `end_m`: where this plan must leave the train."""
     price_j_per_s: float
     """Energy one more second would save beyond the horizon (J/s): the standing plan's dual."""
     time_left_s: float

@@ -76,35 +76,25 @@ def replan(
     }
     if options.replan_mesh is ReplanMesh.graded:
         common["grading"] = graded(request, start.position_m, standing)
+
+    def answer(outcome: PlanOutcome, **update: Any) -> PlanOutcome:
+        return _with(
+            outcome,
+            replanned_from=replanned_from,
+            coarse_spans=coarse_spans(outcome.mesh, fine_m),
+            **update,
+        )
+
     if remaining_s > 0 and options.horizon_m is not None:
         try:
-            found = horizon_of(request, start, remaining_s, options, standing, time_limit_s)
-            if found is not None:
-                horizon, end_speed = found
-                outcome = plan(
-                    request,
-                    running_time_s=remaining_s,
-                    horizon=horizon,
-                    horizon_end_speed_mps=end_speed,
-                    **common,
-                )
-                return _with(
-                    outcome,
-                    replanned_from=replanned_from,
-                    coarse_spans=coarse_spans(
-                        outcome.mesh, fine_segment_m(request, start.position_m)
-                    ),
-                )
+            horizon = horizon_of(request, start, remaining_s, options, standing, time_limit_s)
+            if horizon is not None:
+                return answer(plan(request, running_time_s=remaining_s, horizon=horizon, **common))
         except ProgramInfeasible:
             pass  # the rest planned whole says how late the train runs, or why it cannot
     if remaining_s > 0:
         try:
-            outcome = plan(request, running_time_s=remaining_s, **common)
-            return _with(
-                outcome,
-                replanned_from=replanned_from,
-                coarse_spans=coarse_spans(outcome.mesh, fine_m),
-            )
+            return answer(plan(request, running_time_s=remaining_s, **common))
         except ProgramInfeasible as exc:
             if exc.kind not in (InfeasibleKind.running_time, InfeasibleKind.timing_window):
                 raise
@@ -112,10 +102,8 @@ def replan(
     stops = [_delayed_stop(stop, request, standing) for stop in fastest.response.stops]
     # The minimum is rounded up by the planner, so a run just at it may come out a hair early.
     delay_s = max(fastest.response.running_time_s - remaining_s, 0.0)
-    return _with(
+    return answer(
         fastest,
-        replanned_from=replanned_from,
-        coarse_spans=coarse_spans(fastest.mesh, fine_m),
         status=PlanStatus.delayed,
         predicted_delay_s=delay_s,
         stops=stops,
