@@ -84,14 +84,19 @@ class Engine:
         started = time.perf_counter()
         try:
             if self.address is None:
-                self._cluster = LocalCluster(
-                    n_workers=self.workers,
-                    threads_per_worker=1,
-                    processes=True,
-                    dashboard_address=None,
-                    host="127.0.0.1",
-                    env=SINGLE_THREADED,
-                )
+                import dask
+
+                # A worker's statistical profiler takes the GIL every 10 ms to sample the task's
+                # stack: time taken from the plan, for a dashboard no batch shows.
+                with dask.config.set({"distributed.worker.profile.enabled": False}):
+                    self._cluster = LocalCluster(
+                        n_workers=self.workers,
+                        threads_per_worker=1,
+                        processes=True,
+                        dashboard_address=None,
+                        host="127.0.0.1",
+                        env=SINGLE_THREADED,
+                    )
                 self._client = Client(self._cluster)
             else:
                 self._client = Client(self.address, timeout=CONNECT_TIMEOUT_S)
