@@ -14,7 +14,7 @@ import numpy as np
 from schemas.plan import ModelKind, PlanRequest
 from schemas.replan import ReplanOptions
 from solver.feasibility import route_of
-from solver.grading import AFTER_STOP_M, BEFORE_STOP_M
+from solver.grading import AFTER_STOP_M, BEFORE_STOP_M, STOP_ZONE_MAX_M
 from solver.planner import GUIDE_SEGMENT_M, plan
 from solver.problem import Horizon
 from solver.runstate import RunStart, StandingPlan
@@ -32,15 +32,16 @@ def horizon_end_m(
     """Where the horizon ends (m), or None when it would reach the approach to the line end.
 
     It reaches `PAST_CHANGE_M` past the last segment whose rail condition differs from the
-    standing plan's (past every wet or icy span without one), and never ends at the approach to
-    a stop: one in `BEFORE_STOP_M` before it moves the end `AFTER_STOP_M` past the stop."""
+    standing plan's (past every wet or icy span without one), and never ends on the approach to
+    a stop: an end up to `STOP_ZONE_MAX_M` before one (as far as an approach reaches) moves
+    `AFTER_STOP_M` past the stop; an end within `BEFORE_STOP_M` of the line end plans to it."""
     length_m = request.line.length_m
     end = start_m + horizon_m
     changed = _changed_rail_end_m(request, start_m, standing)
     if changed is not None:
         end = max(end, changed + PAST_CHANGE_M)
     for stop in sorted(s.position_m for s in request.timetable.stops if s.position_m > start_m):
-        if stop - BEFORE_STOP_M <= end <= stop + AFTER_STOP_M:
+        if stop - STOP_ZONE_MAX_M <= end <= stop + AFTER_STOP_M:
             end = stop + AFTER_STOP_M
     if end >= length_m - BEFORE_STOP_M:
         return None

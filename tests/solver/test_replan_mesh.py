@@ -252,3 +252,55 @@ def test_the_standing_plan_survives_the_store_unchanged(
     assert after.conditions == before.conditions
     assert after.stop_arrival_s == before.stop_arrival_s
     assert after.time_price_j_per_s == before.time_price_j_per_s
+
+
+@pytest.fixture(scope="module")
+def journey() -> tuple[PlanRequest, PlanOutcome]:
+    request = _request("journey_150km.json")
+    return request, plan(request)
+
+
+def test_a_horizon_never_ends_on_the_approach_to_a_stop(
+    journey: tuple[PlanRequest, PlanOutcome],
+) -> None:
+    """From km 60 a 30 km horizon would end 9 km before Norbridge (99 km): it reaches past the
+    stop instead, and the stop inside it is served with its dwell."""
+    request, planned = journey
+    state = _state(planned.response, 60_000.0)
+    out = replan(
+        request,
+        state,
+        plan_id="h",
+        replanned_from=planned.response.plan_id,
+        time_limit_s=60.0,
+        standing=StandingPlan.from_response(planned.response, planned.windows),
+        options=ReplanOptions(horizon_m=30_000.0),
+    ).response
+    stop = next(s for s in request.timetable.stops if s.name == "Norbridge")
+    assert out.horizon_end_m is not None and out.horizon_end_m > stop.position_m
+    served = next(s for s in out.stops if s.name == "Norbridge")
+    assert served.departure_s - served.arrival_s >= stop.dwell_s - 0.5
+    assert served.arrival_s <= stop.latest_arrival_s + 0.5  # type: ignore[operator]
+    assert out.checks_passed
+
+
+def test_a_late_train_with_a_horizon_gets_the_fastest_rest(
+    journey: tuple[PlanRequest, PlanOutcome],
+) -> None:
+    """Ten minutes late at km 60: no horizon can make the timetable, so the whole rest is planned
+    as the fastest run, delayed, as without a horizon."""
+    request, planned = journey
+    on_time = _state(planned.response, 60_000.0)
+    late = on_time.model_copy(update={"elapsed_s": on_time.elapsed_s + 600.0})
+    out = replan(
+        request,
+        late,
+        plan_id="late",
+        replanned_from=planned.response.plan_id,
+        time_limit_s=60.0,
+        standing=StandingPlan.from_response(planned.response, planned.windows),
+        options=ReplanOptions(horizon_m=40_000.0),
+    ).response
+    assert out.status.value == "delayed" and out.horizon_end_m is None
+    assert out.predicted_delay_s is not None and out.predicted_delay_s > 0
+    assert out.profile.nodes.position_m[-1] == pytest.approx(request.line.length_m)
