@@ -60,16 +60,26 @@ def _replan(
     request, planned = standing
     state = _state(planned.response, AT_M)
     wet = _wet(request, state.position_m, WET_TO_M)
-    out = replan(
-        wet,
+    return _replan_from(planned, wet, state, inline, **options), state
+
+
+def _replan_from(
+    planned: PlanOutcome,
+    request: PlanRequest,
+    state: RunState,
+    inline: bool = False,
+    **options: Any,
+) -> PlanResponse:
+    """Re-plan `request` from `state`: by plan id from `planned`, or `inline`."""
+    return replan(
+        request,
         state,
         plan_id="re",
         replanned_from=None if inline else planned.response.plan_id,
         time_limit_s=60.0,
         standing=None if inline else StandingPlan.from_response(planned.response, planned.windows),
         options=ReplanOptions.model_validate(options),
-    )
-    return out.response, state
+    ).response
 
 
 @pytest.fixture(scope="module")
@@ -267,15 +277,7 @@ def test_a_horizon_never_ends_on_the_approach_to_a_stop(
     stop instead, and the stop inside it is served with its dwell."""
     request, planned = journey
     state = _state(planned.response, 60_000.0)
-    out = replan(
-        request,
-        state,
-        plan_id="h",
-        replanned_from=planned.response.plan_id,
-        time_limit_s=60.0,
-        standing=StandingPlan.from_response(planned.response, planned.windows),
-        options=ReplanOptions(horizon_m=30_000.0),
-    ).response
+    out = _replan_from(planned, request, state, horizon_m=30_000.0)
     stop = next(s for s in request.timetable.stops if s.name == "Norbridge")
     assert out.horizon_end_m is not None and out.horizon_end_m > stop.position_m
     served = next(s for s in out.stops if s.name == "Norbridge")
@@ -292,15 +294,7 @@ def test_a_late_train_with_a_horizon_gets_the_fastest_rest(
     request, planned = journey
     on_time = _state(planned.response, 60_000.0)
     late = on_time.model_copy(update={"elapsed_s": on_time.elapsed_s + 600.0})
-    out = replan(
-        request,
-        late,
-        plan_id="late",
-        replanned_from=planned.response.plan_id,
-        time_limit_s=60.0,
-        standing=StandingPlan.from_response(planned.response, planned.windows),
-        options=ReplanOptions(horizon_m=40_000.0),
-    ).response
+    out = _replan_from(planned, request, late, horizon_m=40_000.0)
     assert out.status.value == "delayed" and out.horizon_end_m is None
     assert out.predicted_delay_s is not None and out.predicted_delay_s > 0
     assert out.profile.nodes.position_m[-1] == pytest.approx(request.line.length_m)
