@@ -240,7 +240,7 @@ def _node_cuts(
         for k, (k0, c0, on) in enumerate(zip(env.slopes, env.intercepts, line_on, strict=True)):
             if k0 == 0 or not on.any():
                 continue
-            for i, node in _sides(on, near_left[k], near_right[k]):
+            for i, node in _sides(on, near_left[k], near_right[k], v0, rising=k0 > 0):
                 if k0 > 0:
                     speed = u[node]
                 else:
@@ -253,7 +253,7 @@ def _node_cuts(
             a_s = a0 / (F0 * V0)
             onset = branch_onset_mps(env, j)
             near = (near_left[n_lines + j], near_right[n_lines + j])
-            for i, node in _sides(hyp_on[j], *near):
+            for i, node in _sides(hyp_on[j], *near, v0, rising=False):
                 w = np.maximum(v0[node], onset) / V0
                 yield (
                     i,
@@ -265,11 +265,18 @@ def _node_cuts(
 
 
 def _sides(
-    on: np.ndarray, near_left: np.ndarray, near_right: np.ndarray
+    on: np.ndarray, near_left: np.ndarray, near_right: np.ndarray, v0: np.ndarray, rising: bool
 ) -> Iterator[tuple[np.ndarray, np.ndarray]]:
-    """The segments and nodes of a branch's cuts: left nodes, then right nodes."""
-    for near, shift in ((near_left, 0), (near_right, 1)):
-        i = np.flatnonzero(on & near)
+    """The segments and nodes of a branch's cuts: left nodes, then right nodes. A branch binds
+    at one node of a segment, the slower for a rising one and the faster for a falling one, by
+    the tangent speeds (both where they are equal): a plan that turns the order of its node
+    speeds and exceeds the envelope at the other node fails `node_cuts_settled`, and the cuts
+    are placed again at its own speeds."""
+    left, right = v0[:-1], v0[1:]
+    left_binds = np.where(rising, left <= right, left >= right)
+    right_binds = np.where(rising, right <= left, right >= left)
+    for near, shift, binds in ((near_left, 0, left_binds), (near_right, 1, right_binds)):
+        i = np.flatnonzero(on & near & binds)
         if len(i):
             yield i, i + shift
 
