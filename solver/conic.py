@@ -39,11 +39,13 @@ class Affine:
         empty = np.zeros(0, int)
         return Affine(empty, empty, np.zeros(0), np.atleast_1d(c))
 
-    def _lift(self, other: Affine | np.ndarray | float) -> Affine:
-        return other if isinstance(other, Affine) else Affine.constant(other, self.m)
-
     def __add__(self, other: Affine | np.ndarray | float) -> Affine:
-        o = self._lift(other)
+        if not isinstance(other, Affine):
+            c = np.asarray(other, float)
+            if c.ndim and c.shape != (self.m,):
+                raise ValueError(f"cannot add {c.shape} constants to {self.m} rows")
+            return Affine(self.rows, self.cols, self.vals, self.const + c)
+        o = other
         if o.m != self.m:
             raise ValueError(f"cannot add expressions of {self.m} and {o.m} rows")
         return Affine(
@@ -59,7 +61,7 @@ class Affine:
         return Affine(self.rows, self.cols, -self.vals, -self.const)
 
     def __sub__(self, other: Affine | np.ndarray | float) -> Affine:
-        return self + (-self._lift(other))
+        return self + (-other)
 
     def __rsub__(self, other: np.ndarray | float) -> Affine:
         return (-self) + other
@@ -79,7 +81,7 @@ class Affine:
         picked = np.arange(self.m)[index]
         new_row = np.full(self.m, -1)
         new_row[picked] = np.arange(len(picked))
-        if len(picked) != len(np.unique(picked)):
+        if np.count_nonzero(new_row >= 0) != len(picked):
             raise ValueError("row selection must not repeat rows")
         keep = new_row[self.rows] >= 0
         return Affine(

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
@@ -47,6 +48,15 @@ class Envelope:
                 hyp = self.hyperbola_a[:, None] / np.maximum(v[None, :], 1e-9)
             out = np.minimum(out, (hyp + self.hyperbola_c[:, None]).min(axis=0))
         return np.maximum(out, 0.0)
+
+    @cached_property
+    def hyperbola_onset_mps(self) -> np.ndarray:
+        """Per hyperbola, the lowest speed (m/s) at which it is the envelope (inf where it never
+        is)."""
+        grid = np.linspace(0.1, 200.0, 4000)
+        hyp = self.hyperbola_a[:, None] / grid[None, :] + self.hyperbola_c[:, None]
+        on = hyp <= self.limit(grid)[None, :] * (1 + 1e-9) + 1e-6
+        return np.where(on.any(axis=1), grid[np.argmax(on, axis=1)], np.inf)
 
     def binding_between(
         self, lo_mps: np.ndarray, hi_mps: np.ndarray

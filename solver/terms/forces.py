@@ -193,14 +193,6 @@ NODE_CUT_GIVEAWAY = 2e-3
 planner places the cuts again there."""
 
 
-def branch_onset_mps(env: Envelope, j: int) -> float:
-    """The lowest speed (m/s) at which hyperbola j is the envelope (inf where it never is)."""
-    grid = np.linspace(0.1, 200.0, 4000)
-    hyp = env.hyperbola_a[j] / grid + env.hyperbola_c[j]
-    on = np.flatnonzero(hyp <= env.limit(grid) * (1 + 1e-9) + 1e-6)
-    return float(grid[on[0]]) if len(on) else float("inf")
-
-
 Cut = tuple[np.ndarray, np.ndarray, Envelope, Expr, Expr]
 """Segments, their nodes, the envelope, sign·F_m and the cut (scaled force), one row each."""
 
@@ -251,7 +243,7 @@ def _node_cuts(
             if not hyp_on[j].any():
                 continue
             a_s = a0 / (F0 * V0)
-            onset = branch_onset_mps(env, j)
+            onset = env.hyperbola_onset_mps[j]
             near = (near_left[n_lines + j], near_right[n_lines + j])
             for i, node in _sides(hyp_on[j], *near, v0, rising=False):
                 w = np.maximum(v0[node], onset) / V0
