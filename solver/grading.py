@@ -4,14 +4,15 @@ A re-plan's next kilometres are what the driver follows now, and a plan is only 
 mesh where the speed turns quickly: braking, the approach to a stop, the start from one, a change
 of adhesion. Between, a train cruises or coasts for kilometres on one gradient, where a segment
 of 2 km gives the same energy as twenty of 100 m. The graded mesh is fine (the request's segment
-length) in zones placed from the standing plan and the route, and grows geometrically (×1.15 a
-segment, to 2 km) away from them: a segment at distance d from the nearest zone is
-h0 + 0.15 d long, the size a geometric growth from h0 reaches there.
+length h0) in zones placed from the standing plan and the route, 3 h0 in eased zones around grip
+changes and brakings, and grows geometrically (×1.15 a segment, to 2 km) away from them: a
+segment at distance d from the nearest zone of size h is h + 0.15 d long, the size a geometric
+growth from h reaches there.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -28,6 +29,11 @@ AROUND_CHANGE_M = 1_000.0
 """Fine track on both sides of a rail-condition change, a braking or a restriction (m)."""
 GROWTH = 1.15
 """Length ratio of neighbouring segments outside the fine zones."""
+ZONE_EASE = 3.0
+"""Segment length in the zones around rail-condition changes and brakings, as a multiple of
+the fine length: a grip change or a braking ahead is as exact on 300 m as on 100 m (100 km
+re-plan from km 20.5: 286 instead of 312 segments, the remainder's energy within 0.0004 %), and
+a zone of its own costs mostly the segments growing to and from it."""
 COARSEST_M = 2_000.0
 """Longest segment (m)."""
 BRAKING_MPS2 = 0.05
@@ -53,24 +59,24 @@ segment length on a long line)."""
 
 @dataclass(frozen=True)
 class Grading:
-    """Segment length as a function of position: `fine_m` inside the zones, growing by `GROWTH`
-    per segment with the distance from them, at most `COARSEST_M` (m)."""
+    """Segment length as a function of position: `fine_m` inside the fine zones and
+    `ZONE_EASE` × `fine_m` inside the eased ones, growing by `GROWTH` per segment with the
+    distance from them, at most `COARSEST_M` (m)."""
 
     fine_m: float
     zones_m: np.ndarray
     """Fine zones as (start, end) rows (m)."""
+    eased_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    """Eased zones as (start, end) rows (m)."""
 
     def size_m(self, s_m: np.ndarray) -> np.ndarray:
         """The target segment length at positions `s_m` (m)."""
         longest = max(COARSEST_M, self.fine_m)
-        if not len(self.zones_m):
-            return np.full(len(s_m), longest)
-        a, b = _union(self.zones_m)
-        k = np.searchsorted(a, s_m, side="right") - 1  # the last zone starting at or before s
-        behind = np.where(k >= 0, s_m - b[np.maximum(k, 0)], np.inf)
-        ahead = np.where(k + 1 < len(a), a[np.minimum(k + 1, len(a) - 1)] - s_m, np.inf)
-        gap = np.maximum(np.minimum(behind, ahead), 0.0)
-        return np.minimum(self.fine_m + (GROWTH - 1.0) * gap, longest)
+        out = np.full(len(s_m), longest)
+        for zones, size in ((self.zones_m, self.fine_m), (self.eased_m, ZONE_EASE * self.fine_m)):
+            if len(zones):
+                out = np.minimum(out, _grown(zones, size, s_m))
+        return out
 
     def nodes_m(self, cuts_m: np.ndarray) -> np.ndarray:
         """Nodes between and at the `cuts_m` (sorted, both ends included): each piece gets
@@ -87,6 +93,16 @@ class Grading:
             k = max(1, round(cb - ca), int(np.ceil((b - a) / longest)))
             parts.append(np.interp(ca + (cb - ca) * np.arange(k) / k, cum, s))
         return np.concatenate([*parts, cuts_m[-1:]])
+
+
+def _grown(zones_m: np.ndarray, size_m: float, s_m: np.ndarray) -> np.ndarray:
+    """`size_m` inside the zones, growing by `GROWTH` a segment with the distance from them."""
+    a, b = _union(zones_m)
+    k = np.searchsorted(a, s_m, side="right") - 1  # the last zone starting at or before s
+    behind = np.where(k >= 0, s_m - b[np.maximum(k, 0)], np.inf)
+    ahead = np.where(k + 1 < len(a), a[np.minimum(k + 1, len(a) - 1)] - s_m, np.inf)
+    gap = np.maximum(np.minimum(behind, ahead), 0.0)
+    return size_m + (GROWTH - 1.0) * gap
 
 
 def _union(zones_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -192,16 +208,20 @@ def replan_grading(
     braking_m: list[tuple[float, float]],
     around_stops_m: list[tuple[float, float]],
 ) -> Grading:
-    """The fine zones of a re-plan from `start_m` to `end_m`: the next `NEAR_M`, before and after
-    every stop (and before the line end when the train stops there), around every rail-condition
-    change, and over every braking, approach to and start from a stop with `AROUND_CHANGE_M` on
-    both sides (m)."""
+    """The zones of a re-plan from `start_m` to `end_m`: fine over the next `NEAR_M`, before and
+    after every stop (and before the line end when the train stops there) and over every
+    approach to and start from a stop; eased around every rail-condition change and over every
+    braking; approaches, starts, changes and brakings with `AROUND_CHANGE_M` on both sides (m)."""
     zones = [(start_m, start_m + NEAR_M)]
     zones += [(x - BEFORE_STOP_M, x + AFTER_STOP_M) for x in stops_m]
     zones += [(a - AROUND_CHANGE_M, b + AROUND_CHANGE_M) for a, b in around_stops_m]
     if end_stops:
         zones.append((end_m - BEFORE_STOP_M, end_m))
-    zones += [(x - AROUND_CHANGE_M, x + AROUND_CHANGE_M) for x in condition_changes_m]
-    zones += [(a - AROUND_CHANGE_M, b + AROUND_CHANGE_M) for a, b in braking_m]
-    clipped = np.clip(np.asarray(zones, float), start_m, end_m)
-    return Grading(fine_m, clipped[clipped[:, 1] > clipped[:, 0]])
+    eased = [(x - AROUND_CHANGE_M, x + AROUND_CHANGE_M) for x in condition_changes_m]
+    eased += [(a - AROUND_CHANGE_M, b + AROUND_CHANGE_M) for a, b in braking_m]
+
+    def clipped(rows: list[tuple[float, float]]) -> np.ndarray:
+        c = np.clip(np.asarray(rows, float).reshape(-1, 2), start_m, end_m)
+        return c[c[:, 1] > c[:, 0]]
+
+    return Grading(fine_m, clipped(zones), clipped(eased))

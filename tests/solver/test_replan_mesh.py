@@ -15,7 +15,7 @@ import pytest
 from schemas.plan import PlanRequest, PlanResponse
 from schemas.replan import ReplanOptions, RunState
 from service.examples import EXAMPLES_DIR
-from solver.grading import COARSEST_M, GROWTH, MAX_SAMPLES, Grading
+from solver.grading import COARSEST_M, GROWTH, MAX_SAMPLES, ZONE_EASE, Grading
 from solver.planner import PlanOutcome, plan
 from solver.replan import replan
 from solver.runstate import StandingPlan
@@ -118,6 +118,25 @@ def test_grading_grows_geometrically_from_its_zones() -> None:
     after = nodes[1:-1] > 2_000.0
     assert ratio[after].max() < GROWTH * 1.1  # no jump above the growth, but where a cut falls
     assert {0.0, 1_000.0, 2_000.0, 30_000.0} <= set(nodes.tolist())
+
+
+def test_eased_zones_are_coarser_and_the_finer_zone_wins_where_they_meet() -> None:
+    """An eased zone holds ZONE_EASE × the fine length and grows from there; near a fine zone
+    the finer size of the two applies."""
+    g = Grading(100.0, np.array([[0.0, 1_000.0]]), np.array([[5_000.0, 6_000.0]]))
+    eased = ZONE_EASE * 100.0
+    s = np.array([500.0, 1_400.0, 5_500.0, 6_500.0, 3_000.0])
+    expected = [
+        100.0,
+        100.0 + (GROWTH - 1) * 400.0,
+        eased,
+        eased + (GROWTH - 1) * 500.0,
+        min(100.0 + (GROWTH - 1) * 2_000.0, eased + (GROWTH - 1) * 2_000.0),
+    ]
+    assert g.size_m(s) == pytest.approx(expected)
+    nodes = g.nodes_m(np.array([0.0, 10_000.0]))
+    seg, mid = np.diff(nodes), 0.5 * (nodes[1:] + nodes[:-1])
+    assert seg[(mid > 5_200.0) & (mid < 5_800.0)] == pytest.approx(eased, rel=0.1)
 
 
 def test_grading_of_many_zones_on_a_long_line_stays_bounded() -> None:
