@@ -110,15 +110,15 @@ class CreepCurve:
         lo = np.zeros_like(target)
         hi = np.full_like(target, self.peak_creep_mps)
         law = self.magnitude_law()
-        # Bisection to 2⁻²⁴ of the branch, then Newton steps kept inside the bracket: the curve
+        # Bisection to 2⁻¹⁶ of the branch, then Newton steps kept inside the bracket: the curve
         # is increasing and concave there, so they converge from either side to machine precision.
-        for _ in range(24):
+        for _ in range(16):
             mid = 0.5 * (lo + hi)
             below = law(mid)[0] < target
             lo = np.where(below, mid, lo)
             hi = np.where(below, hi, mid)
         vs = 0.5 * (lo + hi)
-        for _ in range(3):
+        for _ in range(4):
             value, slope = law(vs)
             vs = np.clip(vs + (target - value) / np.maximum(slope, 1e-12), lo, hi)
         # Within the solver's tolerance of the peak counts as at the peak.
@@ -175,7 +175,9 @@ def adhesion_coefficient_max(v_mps: Vector, conditions: tuple[RailCondition, ...
 
     Plain arithmetic in v: a numpy array or a casadi column vector.
     """
-    peaks = np.array([creep_curve(c).peak for c in conditions])
+    peaks = np.empty(len(conditions))
+    for cond, mask in mode_masks(conditions).items():
+        peaks[mask] = creep_curve(cond).peak
     return psi(v_mps) * peaks
 
 

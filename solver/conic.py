@@ -151,8 +151,8 @@ class _CscLists:
         )
 
 
-def _cone_signature(cones: list[object]) -> tuple[tuple[str, int], ...]:
-    return tuple((type(c).__name__, int(getattr(c, "dim", 0))) for c in cones)
+SOC3 = clarabel.SecondOrderConeT(3)
+"""The one cone kind of the programs' second-order rows (Clarabel copies each list entry)."""
 
 
 class SolverReuse:
@@ -167,22 +167,25 @@ class SolverReuse:
         self._solver: clarabel.DefaultSolver | None = None
         self._indptr = np.zeros(0, np.int64)
         self._indices = np.zeros(0, np.int64)
-        self._cones: tuple[tuple[str, int], ...] = ()
+        self._cones: tuple[int, int, int] = (0, 0, 0)
+        """Rows of the zero and non-negative cones, and the number of second-order cones."""
         self.reused = 0
 
-    def keep(self, solver: clarabel.DefaultSolver, a: sp.csc_matrix, cones: list[object]) -> None:
-        self._solver, self._cones = solver, _cone_signature(cones)
+    def keep(
+        self, solver: clarabel.DefaultSolver, a: sp.csc_matrix, cones: tuple[int, int, int]
+    ) -> None:
+        self._solver, self._cones = solver, cones
         self._indptr, self._indices = a.indptr.copy(), a.indices.copy()
 
     def updated(
-        self, a: sp.csc_matrix, b: np.ndarray, q: np.ndarray, cones: list[object]
+        self, a: sp.csc_matrix, b: np.ndarray, q: np.ndarray, cones: tuple[int, int, int]
     ) -> clarabel.DefaultSolver | None:
         """The kept solver with this program's data, or None when the structure differs."""
         same = (
             self._solver is not None
             and np.array_equal(a.indptr, self._indptr)
             and np.array_equal(a.indices, self._indices)
-            and _cone_signature(cones) == self._cones
+            and cones == self._cones
         )
         if not same or self._solver is None:
             return None
@@ -250,7 +253,7 @@ class ConicProgram:
             blocks.append(
                 Affine(inverse[stacked.rows], stacked.cols, stacked.vals, stacked.const[order])
             )
-            cones.extend(clarabel.SecondOrderConeT(3) for _ in range(m))
+            cones.extend([SOC3] * m)
         f = hstack(blocks)
         a = sp.csc_matrix((-f.vals, (f.rows, f.cols)), shape=(f.m, self.n))
         q = np.zeros(self.n)
@@ -265,20 +268,22 @@ class ConicProgram:
         program of the same structure as the last one updates that solver's data instead of
         setting up a new one (its KKT pattern, ordering and symbolic factorisation stay)."""
         a, b, q, cones = self.matrices()
+        rows = (sum(e.m for e in self._zero), sum(e.m for e in self._nonneg))
+        shape = (*rows, sum(t.m for t, _, _ in self._soc))
         started = time.perf_counter()
-        solver = reuse.updated(a, b, q, cones) if reuse is not None else None
+        solver = reuse.updated(a, b, q, shape) if reuse is not None else None
         if solver is None:
             no_quadratic = _CscLists((self.n, self.n), [0] * (self.n + 1), [], [], 0)
             solver = clarabel.DefaultSolver(
                 no_quadratic, q.tolist(), _CscLists.of(a), b.tolist(), cones, settings
             )
             if reuse is not None:
-                reuse.keep(solver, a, cones)
+                reuse.keep(solver, a, shape)
         sol = solver.solve()
         elapsed = time.perf_counter() - started
         const = self._objective.const[0] if self._objective is not None else 0.0
         z = np.asarray(sol.z, float)
-        offset = sum(e.m for e in self._zero)
+        offset = rows[0]
         return ConicResult(
             status=str(sol.status),
             x=np.asarray(sol.x, float),

@@ -81,4 +81,7 @@ def build_profile(
 
 
 def _nullable(x: np.ndarray) -> list[float | None]:
-    return [None if np.isnan(v) else float(v) for v in x]
+    values: list[float | None] = x.tolist()
+    for k in np.flatnonzero(np.isnan(x)):
+        values[k] = None
+    return values

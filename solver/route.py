@@ -172,8 +172,7 @@ class Route:
             severity[(starts >= s.start_m) & (starts < s.end_m)] = SEVERITY[s.condition]
         lo, hi = self._window(starts, x)
         worst = _range_extreme(severity, lo, hi, np.maximum)
-        order = list(RailCondition)
-        return tuple(order[k] for k in worst)
+        return tuple(map(list(RailCondition).__getitem__, worst.tolist()))
 
     def drag_factor(self, x: np.ndarray) -> np.ndarray:
         """1 + (drag_factor − 1)·(share of the train inside a tunnel) for the C·v² term."""
