@@ -77,16 +77,23 @@ class Affine:
         return self * (1.0 / np.asarray(coef, float))
 
     def __getitem__(self, index: slice | np.ndarray) -> Affine:
-        """Select rows (a slice or an index array)."""
+        """Select rows (a slice or an index array; an array may repeat rows)."""
         picked = np.arange(self.m)[index]
-        new_row = np.full(self.m, -1)
-        new_row[picked] = np.arange(len(picked))
-        if np.count_nonzero(new_row >= 0) != len(picked):
-            raise ValueError("row selection must not repeat rows")
-        keep = new_row[self.rows] >= 0
-        return Affine(
-            new_row[self.rows[keep]], self.cols[keep], self.vals[keep], self.const[picked]
-        )
+        if len(picked) < 2 or np.all(np.diff(picked) > 0):
+            new_row = np.full(self.m, -1)
+            new_row[picked] = np.arange(len(picked))
+            keep = new_row[self.rows] >= 0
+            return Affine(
+                new_row[self.rows[keep]], self.cols[keep], self.vals[keep], self.const[picked]
+            )
+        order = np.argsort(self.rows, kind="stable")
+        counts = np.bincount(self.rows, minlength=self.m)
+        start = (np.cumsum(counts) - counts)[picked]
+        length = counts[picked]
+        rows = np.repeat(np.arange(len(picked)), length)
+        within = np.arange(len(rows)) - np.repeat(np.cumsum(length) - length, length)
+        terms = order[np.repeat(start, length) + within]
+        return Affine(rows, self.cols[terms], self.vals[terms], self.const[picked])
 
     def sum(self) -> Affine:
         """The sum of all rows, as one row."""

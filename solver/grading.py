@@ -88,11 +88,14 @@ class Grading:
         cum = np.r_[0.0, np.cumsum(0.5 * (inv[1:] + inv[:-1]) * np.diff(s))]
         at_cuts = np.interp(cuts_m, s, cum)
         longest = max(COARSEST_M, self.fine_m)
-        parts = []
-        for a, b, ca, cb in zip(cuts_m[:-1], cuts_m[1:], at_cuts[:-1], at_cuts[1:], strict=True):
-            k = max(1, round(cb - ca), int(np.ceil((b - a) / longest)))
-            parts.append(np.interp(ca + (cb - ca) * np.arange(k) / k, cum, s))
-        return np.concatenate([*parts, cuts_m[-1:]])
+        span = np.diff(at_cuts)
+        k = np.maximum(np.maximum(np.round(span), np.ceil(np.diff(cuts_m) / longest)), 1)
+        k = k.astype(int)
+        piece = np.repeat(np.arange(len(k)), k)
+        first = np.cumsum(k) - k
+        share = (np.arange(len(piece)) - first[piece]) / k[piece]
+        inner = np.interp(at_cuts[piece] + span[piece] * share, cum, s)
+        return np.concatenate([inner, cuts_m[-1:]])
 
 
 def _grown(zones_m: np.ndarray, size_m: float, s_m: np.ndarray) -> np.ndarray:

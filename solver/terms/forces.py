@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -193,8 +194,24 @@ NODE_CUT_GIVEAWAY = 2e-3
 planner places the cuts again there."""
 
 
-Cut = tuple[np.ndarray, np.ndarray, Envelope, Expr, Expr]
-"""Segments, their nodes, the envelope, sign·F_m and the cut (scaled force), one row each."""
+@dataclass(frozen=True)
+class NodeCuts:
+    """An envelope's node cuts on one variable, a row each (scaled forces and speeds):
+    sign·F_m[segment] ≤ slope·x[node] + offset, x = u (rising lines) or b (falling lines and
+    hyperbolas, by their tangents in b)."""
+
+    env: Envelope
+    sign: float
+    on_u: bool
+    segment: np.ndarray
+    node: np.ndarray
+    slope: np.ndarray
+    offset: np.ndarray
+
+    def rows(self, fm: Expr, b: Expr, u: Expr, mul: Callable[[Any, Expr], Expr]) -> Expr:
+        """load − cut (≤ 0 where the cuts hold), for expressions or numbers."""
+        x = u if self.on_u else b
+        return mul(self.sign, fm[self.segment]) - (mul(self.slope, x[self.node]) + self.offset)
 
 
 CUT_WINDOW_SHARE = 0.3
@@ -217,28 +234,29 @@ def _near_tangent(env: Envelope, data: ProgramData, v0: np.ndarray) -> tuple[np.
     return tuple(out)
 
 
-def _node_cuts(
-    data: ProgramData, fm: Expr, b: Expr, u: Expr, mul: Callable[[Any, Expr], Expr]
-) -> Iterator[Cut]:
+def _node_cuts(data: ProgramData) -> list[NodeCuts]:
     """The node-envelope rows, written once for expressions (rows) and numbers (settling)."""
     assert data.node_tangent_mps is not None
     v0 = np.maximum(data.node_tangent_mps, 1.0)
     v0[0] = max(data.boundary.start_speed_mps, 1.0)
     v0[-1] = max(data.boundary.end_speed_mps, 1.0)
+    out = []
     for env, sign in _envelopes(data):
         line_on, hyp_on = _branches(env, data)
         near_left, near_right = _near_tangent(env, data, v0)
         n_lines = len(env.slopes)
+        on_u: list[tuple[np.ndarray, ...]] = []
+        on_b: list[tuple[np.ndarray, ...]] = []
         for k, (k0, c0, on) in enumerate(zip(env.slopes, env.intercepts, line_on, strict=True)):
             if k0 == 0 or not on.any():
                 continue
+            slope = k0 * V0 / F0
             for i, node in _sides(on, near_left[k], near_right[k], v0, rising=k0 > 0):
                 if k0 > 0:
-                    speed = u[node]
+                    on_u.append((i, node, np.full(len(i), slope), np.full(len(i), c0 / F0)))
                 else:
                     w = v0[node] / V0
-                    speed = mul(1 / (2 * w), b[node]) + w / 2
-                yield i, node, env, sign * fm[i], (k0 * V0 / F0) * speed + c0 / F0
+                    on_b.append((i, node, slope / (2 * w), slope * w / 2 + c0 / F0))
         for j, (a0, c0) in enumerate(zip(env.hyperbola_a, env.hyperbola_c, strict=True)):
             if not hyp_on[j].any():
                 continue
@@ -247,13 +265,12 @@ def _node_cuts(
             near = (near_left[n_lines + j], near_right[n_lines + j])
             for i, node in _sides(hyp_on[j], *near, v0, rising=False):
                 w = np.maximum(v0[node], onset) / V0
-                yield (
-                    i,
-                    node,
-                    env,
-                    sign * fm[i],
-                    mul(-a_s / (2 * w**3), b[node]) + (3 * a_s / (2 * w) + c0 / F0),
-                )
+                on_b.append((i, node, -a_s / (2 * w**3), 3 * a_s / (2 * w) + c0 / F0))
+        for parts, u in ((on_u, True), (on_b, False)):
+            if parts:
+                cols = [np.concatenate(c) for c in zip(*parts, strict=True)]
+                out.append(NodeCuts(env, sign, u, *cols))
+    return out
 
 
 def _sides(
@@ -283,9 +300,11 @@ def node_cuts_settled(data: ProgramData, sol: Solution) -> bool:
         return False
     fm, b, u = sol.motor_force_n / F0, sol.b / V0**2, sol.u / V0
     v = sol.speed_mps
-    for _, node, env, load, cut in _node_cuts(data, fm, b, u, np.multiply):
-        true = env.limit(v[node]) / F0
-        binding = load > cut - 1e-4
+    for cuts in _node_cuts(data):
+        node = cuts.node
+        true = cuts.env.limit(v[node]) / F0
+        cut = cuts.slope * (u if cuts.on_u else b)[node] + cuts.offset
+        binding = cuts.rows(fm, b, u, np.multiply) > -1e-4
         if (binding & (true - cut > NODE_CUT_GIVEAWAY * true))[
             (node > 0) & (node < len(v) - 1)
         ].any():
@@ -311,8 +330,8 @@ class NodeEnvelope(Term):
         return data.node_tangent_mps is not None
 
     def rows(self, data: ProgramData, x: Handles, bk: Backend) -> None:
-        for _, _, _, load, cut in _node_cuts(data, x.fm, x.b, x.u, bk.mul):
-            bk.le(load - cut)
+        for cuts in _node_cuts(data):
+            bk.le(cuts.rows(x.fm, x.b, x.u, bk.mul))
 
     def checks(self, ctx: CheckContext) -> list[Check]:
         enforced = self.applies(ctx.data)

@@ -86,10 +86,13 @@ def test_indexing_picks_and_orders_rows(xyz: Case) -> None:
     np.testing.assert_array_equal(picked.cols, [1])  # the other rows' terms are dropped
 
 
-def test_indexing_refuses_repeated_rows(xyz: Case) -> None:
-    _, a, _, _ = xyz
-    with pytest.raises(ValueError, match="must not repeat"):
-        _ = a[np.array([0, 0])]
+def test_indexing_repeats_rows_in_any_order(xyz: Case) -> None:
+    _, a, _, x = xyz
+    expr = 2.0 * a - a[np.array([1, 2, 0])] + np.array([10.0, 20.0, 30.0])  # two terms a row
+    full = expr.value(x)
+    picked = np.array([2, 0, 2, 1, 0])
+    np.testing.assert_allclose(expr[picked].value(x), full[picked])
+    assert expr[picked].m == 5
 
 
 def test_sum_is_one_row(xyz: Case) -> None:
