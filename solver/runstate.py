@@ -13,6 +13,9 @@ from schemas.plan import PlanResponse
 from solver.mesh import Mesh
 from solver.route import Route
 
+_CONDITIONS = {c.value: c for c in RailCondition}
+"""Rail conditions by their stored values (a dict lookup: an Enum call per segment is slow)."""
+
 
 @dataclass(frozen=True)
 class RunStart:
@@ -110,7 +113,7 @@ class StandingPlan:
         return cls(
             **arrays,
             stop_arrival_s={str(k): float(v) for k, v in data["stop_arrival_s"].items()},
-            conditions=tuple(RailCondition(c) for c in data["conditions"]),
+            conditions=tuple(map(_CONDITIONS.__getitem__, data["conditions"])),
             time_price_j_per_s=(
                 None if data["time_price_j_per_s"] is None else float(data["time_price_j_per_s"])
             ),
