@@ -116,3 +116,21 @@ def test_a_store_from_before_the_byte_bound_gets_its_sizes(path: Path) -> None:
     assert store.count() == 3
     store.put(_record(3))
     assert [store.get(f"plan-{k}") is not None for k in range(4)] == [False, True, True, True]
+
+
+def test_the_kept_totals_match_the_plans_through_replacements_and_evictions(path: Path) -> None:
+    """Two stores on one file (two service workers) put, replace and evict by both bounds: the
+    count and bytes the bounds are checked against stay those of the plans table, and the newest
+    plans within both bounds are the ones kept."""
+    sizes = [_record(k).size for k in range(40)]
+    first = SqlitePlanStore(path, max_plans=12, max_bytes=8 * max(sizes))
+    second = SqlitePlanStore(path, max_plans=12, max_bytes=8 * max(sizes))
+    for k in range(40):
+        (first if k % 2 else second).put(_record(k % 25))
+    with sqlite3.connect(path) as conn:
+        kept = conn.execute("SELECT count(*), sum(size) FROM plans").fetchone()
+        totals = conn.execute("SELECT plans, bytes FROM plan_totals").fetchone()
+        newest = [row[0] for row in conn.execute("SELECT plan_id FROM plans ORDER BY seq")]
+    assert totals == kept
+    assert kept[0] == 8  # the byte bound binds before the count bound
+    assert newest == [f"plan-{k % 25}" for k in range(32, 40)]

@@ -14,7 +14,7 @@ from urllib.parse import urlsplit
 import psycopg
 import pytest
 
-from service.store import StoreError, open_store
+from service.store import PlanRecord, StoreError, open_store
 from service.store_postgres import SCHEMA_VERSION, split_url
 from tests.postgres import fresh_schema
 from tests.service.test_store_contract import record
@@ -145,6 +145,56 @@ def test_a_schema_made_by_a_newer_release_is_refused() -> None:
         try:
             with pytest.raises(StoreError, match="newer than this release"):
                 store.probe()
+        finally:
+            store.close()
+
+
+def test_the_kept_totals_match_the_plans_from_a_version_1_schema_on() -> None:
+    """A schema of version 1 with plans in it gets its totals at the migration; replacements
+    (another size under the same id) and evictions by both bounds keep them those of the plans
+    table, and the newest plans within the bounds are the ones kept."""
+    with fresh_schema() as url:
+        open_store(url).count()
+        conninfo, schema = split_url(url)
+        with psycopg.connect(conninfo, autocommit=True) as conn:
+            conn.execute(f'DROP TABLE "{schema}".plan_totals')
+            conn.execute(f'DROP FUNCTION "{schema}".count_plans CASCADE')
+            conn.execute(f'DELETE FROM "{schema}".schema_version WHERE version = 2')
+            for k in range(3):
+                r = record(k)
+                conn.execute(
+                    f'INSERT INTO "{schema}".plans (plan_id, created_at, request_json, '
+                    "windows_json, response_json, size) VALUES (%s, %s, %s, %s, %s, %s)",
+                    (
+                        r.plan_id,
+                        r.created_at,
+                        r.request_json,
+                        r.windows_json,
+                        r.response_json,
+                        r.size,
+                    ),
+                )
+        puts = [record(k % 12, response_json="x" * (k % 5)) for k in range(3, 30)]
+        bound = 6 * record(0).size + 40
+        newest: list[PlanRecord] = []  # the rule: the newest within both bounds
+        for r in reversed(puts):
+            if r.plan_id not in {n.plan_id for n in newest}:
+                if len(newest) == 10 or sum(n.size for n in newest) + r.size > bound:
+                    break
+                newest.insert(0, r)
+        store = open_store(url, max_plans=10, max_bytes=bound)
+        try:
+            for r in puts:
+                store.put(r)
+            with psycopg.connect(conninfo) as conn:
+                kept = conn.execute(f'SELECT count(*), sum(size) FROM "{schema}".plans').fetchone()
+                totals = conn.execute(f'SELECT plans, bytes FROM "{schema}".plan_totals').fetchone()
+                ids = [
+                    r[0] for r in conn.execute(f'SELECT plan_id FROM "{schema}".plans ORDER BY seq')
+                ]
+            assert totals == kept
+            assert ids == [n.plan_id for n in newest]
+            assert len(ids) < 10  # the byte bound binds
         finally:
             store.close()
 
