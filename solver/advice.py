@@ -153,24 +153,43 @@ def merge_lines(
         lines = _coalesce(lines, breaks)
 
 
+@dataclass(frozen=True)
+class _Columns:
+    """The profile's columns the reasons read, as arrays (SI): node speeds and limits, and per
+    segment |rail force|, its adhesion limit and whether the rail is other than dry."""
+
+    v: np.ndarray
+    lim: np.ndarray
+    force: np.ndarray
+    limit: np.ndarray
+    wet: np.ndarray
+
+    @staticmethod
+    def of(profile: Profile) -> _Columns:
+        seg, nodes = profile.segments, profile.nodes
+        return _Columns(
+            v=np.asarray(nodes.speed_mps),
+            lim=np.asarray(nodes.speed_limit_mps),
+            force=np.abs(np.asarray(seg.adhesion_force_n)),
+            limit=np.asarray(seg.adhesion_limit_n),
+            wet=np.array([c is not RailCondition.dry for c in seg.rail_condition], bool),
+        )
+
+
 def _reason(
     line: _Line,
     following: _Line | None,
-    profile: Profile,
+    cols: _Columns,
     ctx: AdviceContext,
 ) -> AdviceReason:
-    seg, nodes = profile.segments, profile.nodes
     a, b = line.first, line.last
-    v = np.asarray(nodes.speed_mps)
-    lim = np.asarray(nodes.speed_limit_mps)
+    v, lim = cols.v, cols.lim
     band = LIMIT_BAND_KMH / 3.6
     r = line.regime
     if r in (Regime.coast, Regime.brake) and ctx.motor_off[a : b + 1].any():
         return AdviceReason.neutral_section
-    force = np.abs(np.asarray(seg.adhesion_force_n[a : b + 1]))
-    limit = np.asarray(seg.adhesion_limit_n[a : b + 1])
-    wet = np.array([c is not RailCondition.dry for c in seg.rail_condition[a : b + 1]])
-    rides = wet & (force >= RIDES_LIMIT_SHARE * limit) & (force > 0)
+    force, limit = cols.force[a : b + 1], cols.limit[a : b + 1]
+    rides = cols.wet[a : b + 1] & (force >= RIDES_LIMIT_SHARE * limit) & (force > 0)
     if r is Regime.traction and rides.any():
         return AdviceReason.wet_rail
     if r in (Regime.coast, Regime.brake):
@@ -229,6 +248,7 @@ def build_advice(profile: Profile, ctx: AdviceContext, min_duration_s: float) ->
     breaks = {int(j) for j in np.flatnonzero(ctx.dwell_after_s[:-1] > 0) if j > 0}
     breaks |= {j for j in range(1, len(v) - 1) if v[j] < STANDSTILL_MPS}
     lines = merge_lines(list(seg.regime), start_s, end_s, v, min_duration_s, breaks)
+    cols = _Columns.of(profile)
     out = []
     for k, line in enumerate(lines):
         following = lines[k + 1] if k + 1 < len(lines) else None
@@ -245,7 +265,7 @@ def build_advice(profile: Profile, ctx: AdviceContext, min_duration_s: float) ->
                 end_time_s=round(float(end_s[b]), 1),
                 regime=line.regime,
                 target_speed_kmh=round(3.6 * target, 1),
-                reason=_reason(line, following, profile, ctx),
+                reason=_reason(line, following, cols, ctx),
                 regen_share=_regen_share(profile, line),
             )
         )
