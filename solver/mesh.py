@@ -10,6 +10,7 @@ effective limit, one rail mode, and its gradient and tunnel factor are its midpo
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -45,27 +46,33 @@ class Mesh:
         """Index of the node nearest a position (a stop or timing point is a node)."""
         return int(np.argmin(np.abs(self.nodes_m - position_m)))
 
-    @property
+    @cached_property
     def segment_m(self) -> np.ndarray:
-        """Segment lengths D_i (m)."""
-        return np.diff(self.nodes_m)
+        """Segment lengths D_i (m; read-only)."""
+        return _read_only(np.diff(self.nodes_m))
 
     @property
     def n(self) -> int:
         """Number of segments N."""
         return len(self.speed_limit_mps)
 
-    @property
+    @cached_property
     def node_limit_mps(self) -> np.ndarray:
-        """Node speed limit: the lower of the two neighbouring segments' limits (m/s)."""
+        """Node speed limit: the lower of the two neighbouring segments' limits (m/s;
+        read-only)."""
         lim = self.speed_limit_mps
-        return np.minimum(np.r_[lim[0], lim], np.r_[lim, lim[-1]])
+        return _read_only(np.minimum(np.r_[lim[0], lim], np.r_[lim, lim[-1]]))
 
     @property
     def modes(self) -> tuple[RailCondition, ...]:
         """The distinct rail conditions on the mesh, in the order of the enum."""
         present = set(self.conditions)
         return tuple(c for c in RailCondition if c in present)
+
+
+def _read_only(a: np.ndarray) -> np.ndarray:
+    a.flags.writeable = False
+    return a
 
 
 def _merge_close(cuts: np.ndarray, min_gap_m: float) -> np.ndarray:
