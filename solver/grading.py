@@ -18,8 +18,10 @@ import numpy as np
 
 NEAR_M = 10_000.0
 """Fine track ahead of the train (m): what the driver follows until the next re-plan."""
-BEFORE_STOP_M = 8_000.0
-"""Fine track before a stop or the line end (m): braking from speed to a standstill."""
+BEFORE_STOP_M = 5_000.0
+"""Fine track before a stop or the line end at least (m): braking from speed to a standstill
+(and as far back as the standing plan slows down to it, see `AFTER_STOP_M`; 100 km from km 20.5
+on 260 instead of 286 segments with 8 km, the same energies to 0.0003 %)."""
 AFTER_STOP_M = 2_000.0
 """Fine track after a stop at least (m): the start, where the speed changes fastest. Before and
 after a stop the zone reaches as far as the standing plan slows down to it and accelerates from

@@ -14,12 +14,14 @@ import numpy as np
 from schemas.plan import ModelKind, PlanRequest
 from schemas.replan import ReplanOptions
 from solver.feasibility import route_of
-from solver.grading import AFTER_STOP_M, BEFORE_STOP_M, STOP_ZONE_MAX_M
+from solver.grading import AFTER_STOP_M, STOP_ZONE_MAX_M
 from solver.planner import GUIDE_SEGMENT_M, plan
 from solver.problem import Horizon
 from solver.runstate import RunStart, StandingPlan
 from solver.train import TrainModel
 
+END_ZONE_M = 8_000.0
+"""A horizon that would end this close to the line end (m) plans to the end."""
 PAST_CHANGE_M = 5_000.0
 """How far past the last changed rail a horizon reaches (m): room to settle to the reference."""
 ON_TIME_S = 5.0
@@ -34,7 +36,7 @@ def horizon_end_m(
     It reaches `PAST_CHANGE_M` past the last segment whose rail condition differs from the
     standing plan's (past every wet or icy span without one), and never ends on the approach to
     a stop: an end up to `STOP_ZONE_MAX_M` before one (as far as an approach reaches) moves
-    `AFTER_STOP_M` past the stop; an end within `BEFORE_STOP_M` of the line end plans to it."""
+    `AFTER_STOP_M` past the stop; an end within `END_ZONE_M` of the line end plans to it."""
     length_m = request.line.length_m
     end = start_m + horizon_m
     changed = _changed_rail_end_m(request, start_m, standing)
@@ -43,7 +45,7 @@ def horizon_end_m(
     for stop in sorted(s.position_m for s in request.timetable.stops if s.position_m > start_m):
         if stop - STOP_ZONE_MAX_M <= end <= stop + AFTER_STOP_M:
             end = stop + AFTER_STOP_M
-    if end >= length_m - BEFORE_STOP_M:
+    if end >= length_m - END_ZONE_M:
         return None
     return end
 

@@ -15,7 +15,14 @@ import pytest
 from schemas.plan import PlanRequest, PlanResponse
 from schemas.replan import ReplanOptions, RunState
 from service.examples import EXAMPLES_DIR
-from solver.grading import COARSEST_M, GROWTH, MAX_SAMPLES, ZONE_EASE, Grading
+from solver.grading import (
+    BEFORE_STOP_M,
+    COARSEST_M,
+    GROWTH,
+    MAX_SAMPLES,
+    ZONE_EASE,
+    Grading,
+)
 from solver.planner import PlanOutcome, plan
 from solver.replan import replan
 from solver.runstate import StandingPlan
@@ -185,7 +192,7 @@ def test_graded_replan_says_which_stretches_are_coarse(graded: PlanResponse) -> 
     # Fine where the driver follows the plan now and before the terminus.
     x0 = start[0]
     assert not long[end <= x0 + NEAR_M].any()
-    assert not long[start >= 100_000.0 - 8_000.0].any()
+    assert not long[start >= 100_000.0 - BEFORE_STOP_M].any()
 
 
 def test_uniform_replan_has_no_coarse_stretch(uniform: PlanResponse) -> None:
