@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import tempfile
 from pathlib import Path
 
@@ -28,6 +29,9 @@ def serve(workers: int | None = None) -> None:
     service writes its own JSON access log, so uvicorn's is off; uvicorn's own lines are JSON too.
     """
     settings = get_settings()
+    # uvicorn raises the SIGTERM it shut down on again once it is done: by default that would end
+    # the process before the metrics directory is removed.
+    previous = signal.signal(signal.SIGTERM, _exit_on_signal)
     with tempfile.TemporaryDirectory(prefix="eetc-metrics-") as metrics_dir:
         # Set before any worker imports prometheus_client, which reads it at import.
         os.environ[MULTIPROC_DIR_ENV] = metrics_dir
@@ -43,6 +47,12 @@ def serve(workers: int | None = None) -> None:
             )
         finally:
             del os.environ[MULTIPROC_DIR_ENV]
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _exit_on_signal(signum: int, _frame: object) -> None:
+    """Leave by SystemExit (cleaning up on the way), with the shell's status for the signal."""
+    raise SystemExit(128 + signum)
 
 
 def export_openapi(path: str | Path = DEFAULT_OPENAPI_PATH) -> Path:

@@ -185,3 +185,17 @@ def test_every_line_on_stderr_is_json(workers: LiveServer) -> None:
     assert any(m.startswith("Finished server process") for m in messages)
     # The launcher removed the metrics directory with the server.
     assert not list(workers.tmp.glob("eetc-metrics-*"))
+
+
+def test_one_worker_stopped_by_sigterm_removes_its_metrics_dir(tmp_path: Path) -> None:
+    """uvicorn raises the SIGTERM it shut down on again; the launcher still cleans up and
+    exits with the signal's shell status."""
+    live = LiveServer(tmp_path, serve_args=["--workers", "1"], env={"TMPDIR": str(tmp_path)})
+    live.start()
+    try:
+        assert _metrics_dir(live).is_dir()
+        live.stop()
+    finally:
+        live.kill_leftovers()
+    assert live.proc is not None and live.proc.returncode == 128 + signal.SIGTERM
+    assert not list(tmp_path.glob("eetc-metrics-*"))
