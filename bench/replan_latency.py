@@ -342,7 +342,6 @@ def main() -> None:
     print(f"{'case | mode | tree':<34} {'min':>7} {'p50':>7} {'p95':>7} {'p99':>7}")
     for key, values in samples.items():
         print(stats_line(key.replace("|", " | "), values))
-    aux_w = json.loads((EXAMPLES / "line_100km_dry.json").read_text()).get("train", {})
     from schemas.plan import PlanRequest
 
     print("\nAccuracy against the uniform re-plan; segments")
