@@ -83,6 +83,13 @@ def wet_from(position_m: float, length_m: float) -> list[dict[str, Any]]:
     ]
 
 
+def turned_wet(dry: Any, position_m: float) -> Any:
+    """The plan request `dry` (a `PlanRequest`) with the rail wet from `position_m`."""
+    data = dry.model_dump(mode="json")
+    data["rail_conditions"] = wet_from(position_m, dry.line.length_m)
+    return type(dry).model_validate(data)
+
+
 def worker(repeat: int, modes: list[str]) -> None:
     """Time re-plans of every case in `modes` with whichever tree is on the path; print JSON
     (with the responses of the current tree for the accuracy figures)."""
@@ -106,10 +113,7 @@ def worker(repeat: int, modes: list[str]) -> None:
         planned = plan(dry)
         standing = planned.response
         state = RunState(**state_at(standing.model_dump(mode="json"), at_m))
-        wet = dry.model_copy(
-            update={"rail_conditions": wet_from(state.position_m, dry.line.length_m)}
-        )
-        wet = PlanRequest.model_validate_json(wet.model_dump_json())
+        wet = turned_wet(dry, state.position_m)
         from_standing = StandingPlan.from_response(standing, planned.windows)
         out["standing"][case] = standing.model_dump(mode="json")
         for mode in modes:
@@ -178,11 +182,7 @@ def refined_cold_vs_warm() -> None:
     dry = refined("100 km, km 20.5")
     planned = plan(dry, cache=BoundsCache())
     state = RunState(**state_at(planned.response.model_dump(mode="json"), 20_500.0))
-    wet = PlanRequest.model_validate_json(
-        dry.model_copy(
-            update={"rail_conditions": wet_from(state.position_m, dry.line.length_m)}
-        ).model_dump_json()
-    )
+    wet = turned_wet(dry, state.position_m)
     standing = StandingPlan.from_response(planned.response, planned.windows)
     print(
         "\nRefined re-plan, 100 km from km 20.5 (bounds cache warmed on the 150 km journey wet "
