@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import cached_property
 from typing import TYPE_CHECKING, Any, TypeVar
 
@@ -24,6 +24,11 @@ Vector = TypeVar("Vector", np.ndarray, "SX")
 """Per-segment values: a numpy array or a casadi column vector."""
 
 
+ON_GRID_STEP_MPS = 0.01
+ON_GRID_MAX_MPS = 200.0
+"""Where the envelope's branches are sorted out once a train (m/s): speeds above do not occur."""
+
+
 @dataclass(frozen=True)
 class Envelope:
     """`F <= min_k(slope_k v + intercept_k, a_j / v + c_j)` (N, v in m/s), concave lines."""
@@ -32,12 +37,6 @@ class Envelope:
     intercepts: np.ndarray
     hyperbola_a: np.ndarray
     hyperbola_c: np.ndarray
-    _masks: dict[tuple[bytes, bytes], tuple[np.ndarray, np.ndarray]] = field(
-        default_factory=dict, init=False, repr=False, compare=False
-    )
-    """`binding_between` answers by their speed ranges: a plan's terms, checks and settling
-    ask the same ones several times."""
-
     def limit(self, v_mps: np.ndarray | float) -> np.ndarray:
         """Largest force (N) at speed v (m/s)."""
         v = np.atleast_1d(np.asarray(v_mps, float))
@@ -58,28 +57,40 @@ class Envelope:
         on = hyp <= self.limit(grid)[None, :] * (1 + 1e-9) + 1e-6
         return np.where(on.any(axis=1), grid[np.argmax(on, axis=1)], np.inf)
 
+    @cached_property
+    def _on_runs(self) -> list[np.ndarray]:
+        """Per branch (lines, then hyperbolas), the speed ranges (m/s) where it is the envelope,
+        as (start, end) rows, on a 0.01 m/s grid to `ON_GRID_MAX_MPS` and widened by a step; none
+        for a branch identical to an earlier one."""
+        v = np.maximum(np.arange(0.0, ON_GRID_MAX_MPS + ON_GRID_STEP_MPS, ON_GRID_STEP_MPS), 1e-3)
+        lines = self.slopes[:, None] * v[None, :] + self.intercepts[:, None]
+        hyp = self.hyperbola_a[:, None] / v[None, :] + self.hyperbola_c[:, None]
+        branches = np.concatenate([lines, hyp])
+        on = branches <= branches.min(axis=0)[None, :] * (1 + 1e-9) + 1e-6
+        _, first = np.unique(
+            np.c_[np.r_[self.slopes, -self.hyperbola_a], np.r_[self.intercepts, self.hyperbola_c]],
+            axis=0,
+            return_index=True,
+        )
+        runs = []
+        for k, row in enumerate(on):
+            edges = np.diff(np.r_[0, row.astype(int), 0]) if k in first else np.zeros(1)
+            start, end = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1
+            runs.append(np.c_[v[start] - ON_GRID_STEP_MPS, v[end] + ON_GRID_STEP_MPS])
+        return runs
+
     def binding_between(
         self, lo_mps: np.ndarray, hi_mps: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
         """Which branches are the envelope somewhere in [lo, hi] (per entry): (line, hyperbola)
         masks of shape (branches, entries)."""
-        key = (np.asarray(lo_mps, float).tobytes(), np.asarray(hi_mps, float).tobytes())
-        if key not in self._masks:
-            if len(self._masks) > 16:
-                self._masks.clear()
-            self._masks[key] = self._binding_between(np.asarray(lo_mps), np.asarray(hi_mps))
-        return self._masks[key]
-
-    def _binding_between(
-        self, lo_mps: np.ndarray, hi_mps: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray]:
-        share = np.linspace(0.0, 1.0, 33)[None, :]
-        v = np.maximum(lo_mps[:, None] + (hi_mps - lo_mps)[:, None] * share, 1e-3)
-        lines = self.slopes[:, None, None] * v[None] + self.intercepts[:, None, None]
-        hyp = self.hyperbola_a[:, None, None] / v[None] + self.hyperbola_c[:, None, None]
-        branches = np.concatenate([lines, hyp])
-        lowest = branches.min(axis=0)
-        binds = (branches <= lowest[None] * (1 + 1e-9) + 1e-6).any(axis=2)
+        lo, hi = np.asarray(lo_mps, float), np.asarray(hi_mps, float)
+        binds = np.array(
+            [
+                ((runs[:, :1] <= hi[None, :]) & (runs[:, 1:] >= lo[None, :])).any(axis=0)
+                for runs in self._on_runs
+            ]
+        ).reshape(len(self._on_runs), len(lo))
         n_lines = len(self.slopes)
         return binds[:n_lines], binds[n_lines:]
 
@@ -90,33 +101,7 @@ class Envelope:
         everywhere on the segment's speed range adds only rows to the problem.
         """
         v_max = np.asarray(v_max_mps, float)
-        key = (b"", v_max.tobytes())
-        if key not in self._masks:
-            if len(self._masks) > 16:
-                self._masks.clear()
-            self._masks[key] = self._binding(v_max)
-        return self._masks[key]
-
-    def _binding(self, v_max_mps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        limits, inverse = np.unique(v_max_mps, return_inverse=True)
-        grid = np.linspace(0.0, 1.0, 257)[None, :] * limits[:, None]
-        v = np.maximum(grid, 1e-3)
-        lines = self.slopes[:, None, None] * v[None] + self.intercepts[:, None, None]
-        hyp = self.hyperbola_a[:, None, None] / v[None] + self.hyperbola_c[:, None, None]
-        branches = np.concatenate([lines, hyp])
-        lowest = branches.min(axis=0)
-        binds = (branches <= lowest[None] * (1 + 1e-9) + 1e-6).any(axis=2)
-        # Identical branches: keep the first only.
-        _, first = np.unique(
-            np.c_[np.r_[self.slopes, -self.hyperbola_a], np.r_[self.intercepts, self.hyperbola_c]],
-            axis=0,
-            return_index=True,
-        )
-        keep = np.zeros(len(branches), bool)
-        keep[first] = True
-        binds &= keep[:, None]
-        n_lines = len(self.slopes)
-        return binds[:n_lines][:, inverse], binds[n_lines:][:, inverse]
+        return self.binding_between(np.zeros_like(v_max), v_max)
 
 
 def _envelope(
@@ -135,6 +120,11 @@ def _envelope(
     a = [max_power_w] + [h[0] for h in hyperbolas]
     c = [0.0] + [h[1] for h in hyperbolas]
     return Envelope(np.array(slopes), np.array(intercepts), np.array(a), np.array(c))
+
+
+MODELS_KEPT = 32
+"""Train models a process keeps, by spec (the oldest goes first)."""
+_MODELS: dict[str, TrainModel] = {}
 
 
 @dataclass(frozen=True)
@@ -156,7 +146,18 @@ class TrainModel:
 
     @classmethod
     def from_spec(cls, spec: TrainSpec) -> TrainModel:
-        """Derive the model numbers from a wire `TrainSpec`."""
+        """The model numbers of a wire `TrainSpec`: one model per distinct spec in a process
+        (its envelopes keep what they derived, such as branch onsets and masks, across plans)."""
+        key = spec.model_dump_json()
+        model = _MODELS.get(key)
+        if model is None:
+            if len(_MODELS) >= MODELS_KEPT:
+                _MODELS.pop(next(iter(_MODELS)))
+            model = _MODELS[key] = cls._derive(spec)
+        return model
+
+    @classmethod
+    def _derive(cls, spec: TrainSpec) -> TrainModel:
         return cls(
             spec=spec,
             mass_kg=spec.mass_kg,
