@@ -140,8 +140,6 @@ def graded(request: PlanRequest, start_m: float, standing: StandingPlan | None) 
     train = TrainModel.from_spec(request.train_spec)
     route = route_of(request, train)
     end_m, fine_m = request.line.length_m, fine_segment_m(request, start_m)
-    probe = np.arange(start_m, end_m, fine_m)
-    limit = route.limit_mps(probe)
     tt = request.timetable
     stops = tuple(s.position_m for s in tt.stops if start_m < s.position_m < end_m)
     every = {x for span in request.rail_conditions for x in (span.start_m, span.end_m)}
@@ -151,15 +149,20 @@ def graded(request: PlanRequest, start_m: float, standing: StandingPlan | None) 
         braking = braking_zones(mid, speed, standing.force_n)
         ends = (*stops, end_m) if tt.end_speed_kmh / 3.6 < GRADE_BELOW_MPS else stops
         around_stops = stop_zones(mid, speed, ends)
-        # The grip at each midpoint under the worse of the conditions around it, now.
+        # The grip near the changes under the worse of the conditions around each midpoint, now.
+        near = np.zeros(len(mid), bool)
+        for x in changes:
+            near |= np.abs(mid - x) <= AROUND_CHANGE_M
+        m, v = mid[near], speed[near]
         worse = np.minimum(
-            adhesion_coefficient_max(speed, route.conditions(mid - AROUND_CHANGE_M)),
-            adhesion_coefficient_max(speed, route.conditions(mid + AROUND_CHANGE_M)),
+            adhesion_coefficient_max(v, route.conditions(m - AROUND_CHANGE_M)),
+            adhesion_coefficient_max(v, route.conditions(m + AROUND_CHANGE_M)),
         )
         grip = request.options.safety_factor * worse * train.powered_mass_kg * G
-        changes = gripping_changes(changes, mid, standing.force_n, grip)
+        changes = gripping_changes(changes, m, standing.force_n[near], grip)
     else:
-        braking = limit_braking_zones(probe, limit)
+        probe = np.arange(start_m, end_m, fine_m)
+        braking = limit_braking_zones(probe, route.limit_mps(probe))
         around_stops = planned_departure_zones(stops, list(route.limit_mps(np.array(stops) + 1.0)))
     return replan_grading(
         fine_m,
