@@ -40,6 +40,20 @@ class PlanRecord:
         parts = (self.plan_id, self.request_json, self.windows_json, self.response_json)
         return sum(len(part.encode()) for part in parts)
 
+    COLUMNS = "plan_id, created_at, request_json, windows_json, response_json, size"
+    """The stores' plan columns, in the order of `row`."""
+
+    def row(self) -> tuple[str, float, str, str, str, int]:
+        """Its values for `COLUMNS`."""
+        return (
+            self.plan_id,
+            self.created_at,
+            self.request_json,
+            self.windows_json,
+            self.response_json,
+            self.size,
+        )
+
 
 @dataclass(frozen=True)
 class BatchRecord:
@@ -291,17 +305,7 @@ class SqlitePlanStore:
         def write(conn: sqlite3.Connection) -> None:
             conn.execute("DELETE FROM plans WHERE plan_id = ?", (record.plan_id,))
             conn.execute(
-                "INSERT INTO plans "
-                "(plan_id, created_at, request_json, windows_json, response_json, size) "
-                "VALUES (?, ?, ?, ?, ?, ?)",
-                (
-                    record.plan_id,
-                    record.created_at,
-                    record.request_json,
-                    record.windows_json,
-                    record.response_json,
-                    record.size,
-                ),
+                f"INSERT INTO plans ({PlanRecord.COLUMNS}) VALUES (?, ?, ?, ?, ?, ?)", record.row()
             )
             conn.execute(
                 "DELETE FROM plans WHERE seq IN (SELECT seq FROM plans ORDER BY seq "

@@ -248,21 +248,14 @@ class PostgresPlanStore:
             self._write_lock(conn)
             conn.execute(
                 self._sql(
-                    "INSERT INTO {schema}.plans (plan_id, created_at, request_json, "
-                    "windows_json, response_json, size) VALUES (%s, %s, %s, %s, %s, %s) "
+                    f"INSERT INTO {{schema}}.plans ({PlanRecord.COLUMNS}) "
+                    "VALUES (%s, %s, %s, %s, %s, %s) "
                     "ON CONFLICT (plan_id) DO UPDATE SET seq = nextval({seq}), "
                     "created_at = EXCLUDED.created_at, request_json = EXCLUDED.request_json, "
                     "windows_json = EXCLUDED.windows_json, "
                     "response_json = EXCLUDED.response_json, size = EXCLUDED.size"
                 ),
-                (
-                    record.plan_id,
-                    record.created_at,
-                    record.request_json,
-                    record.windows_json,
-                    record.response_json,
-                    record.size,
-                ),
+                record.row(),
             )
             conn.execute(
                 self._sql(
