@@ -148,7 +148,7 @@ class _CscLists:
 
     @staticmethod
     def of(m: sp.csc_matrix) -> _CscLists:
-        m.sum_duplicates()  # canonical: sorted row indices, no duplicates
+        """The lists of a canonical `m` (sorted row indices, no duplicates)."""
         return _CscLists(
             (int(m.shape[0]), int(m.shape[1])),
             m.indptr.tolist(),
@@ -263,6 +263,7 @@ class ConicProgram:
             cones.extend([SOC3] * m)
         f = hstack(blocks)
         a = sp.csc_matrix((-f.vals, (f.rows, f.cols)), shape=(f.m, self.n))
+        a.sum_duplicates()  # canonical, as Clarabel takes it
         q = np.zeros(self.n)
         if self._objective is not None:
             np.add.at(q, self._objective.cols, self._objective.vals)
