@@ -51,11 +51,9 @@ class Envelope:
     @cached_property
     def hyperbola_onset_mps(self) -> np.ndarray:
         """Per hyperbola, the lowest speed (m/s) at which it is the envelope (inf where it never
-        is)."""
-        grid = np.linspace(0.1, 200.0, 4000)
-        hyp = self.hyperbola_a[:, None] / grid[None, :] + self.hyperbola_c[:, None]
-        on = hyp <= self.limit(grid)[None, :] * (1 + 1e-9) + 1e-6
-        return np.where(on.any(axis=1), grid[np.argmax(on, axis=1)], np.inf)
+        is, or where an earlier branch is the same)."""
+        runs = self._on_runs[len(self.slopes) :]
+        return np.array([r[0, 0] + ON_GRID_STEP_MPS if len(r) else np.inf for r in runs])
 
     @cached_property
     def _on_runs(self) -> list[np.ndarray]:
