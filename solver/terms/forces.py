@@ -208,10 +208,13 @@ class NodeCuts:
     slope: np.ndarray
     offset: np.ndarray
 
+    def cut(self, b: Expr, u: Expr, mul: Callable[[Any, Expr], Expr]) -> Expr:
+        """The cuts' force bound, for expressions or numbers."""
+        return mul(self.slope, (u if self.on_u else b)[self.node]) + self.offset
+
     def rows(self, fm: Expr, b: Expr, u: Expr, mul: Callable[[Any, Expr], Expr]) -> Expr:
         """load − cut (≤ 0 where the cuts hold), for expressions or numbers."""
-        x = u if self.on_u else b
-        return mul(self.sign, fm[self.segment]) - (mul(self.slope, x[self.node]) + self.offset)
+        return mul(self.sign, fm[self.segment]) - self.cut(b, u, mul)
 
 
 CUT_WINDOW_SHARE = 0.3
@@ -303,8 +306,8 @@ def node_cuts_settled(data: ProgramData, sol: Solution) -> bool:
     for cuts in _node_cuts(data):
         node = cuts.node
         true = cuts.env.limit(v[node]) / F0
-        cut = cuts.slope * (u if cuts.on_u else b)[node] + cuts.offset
-        binding = cuts.rows(fm, b, u, np.multiply) > -1e-4
+        cut = cuts.cut(b, u, np.multiply)
+        binding = cuts.sign * fm[cuts.segment] > cut - 1e-4
         if (binding & (true - cut > NODE_CUT_GIVEAWAY * true))[
             (node > 0) & (node < len(v) - 1)
         ].any():
