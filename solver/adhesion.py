@@ -103,21 +103,23 @@ class CreepCurve:
         vs = np.linspace(0.0, window_mps, 201)
         return float(np.dot(vs, self.gamma(vs)) / np.dot(vs, vs))
 
+    @cached_property
+    def _branch_table(self) -> tuple[np.ndarray, np.ndarray]:
+        """The stable branch sampled at 2¹⁶ + 1 creep speeds: (vs, γ(vs)), γ increasing."""
+        vs = np.linspace(0.0, self.peak_creep_mps, 2**16 + 1)
+        return vs, self.magnitude_law()(vs)[0]
+
     def inverse(self, gamma: np.ndarray | float) -> np.ndarray:
         """Creep speed on the stable branch with γ(vs) = gamma (m/s); nan where |gamma| > peak."""
         g = np.asarray(gamma, float)
         target = np.abs(g)
-        lo = np.zeros_like(target)
-        hi = np.full_like(target, self.peak_creep_mps)
+        table_vs, table_gamma = self._branch_table
+        # The bracket from the sampled branch (2⁻¹⁶ of it), then Newton steps kept inside it: the
+        # curve is increasing and concave there, so they converge to machine precision.
+        k = np.clip(np.searchsorted(table_gamma, target), 1, len(table_vs) - 1)
+        lo, hi = table_vs[k - 1], table_vs[k]
+        vs = np.clip(np.interp(target, table_gamma, table_vs), lo, hi)
         law = self.magnitude_law()
-        # Bisection to 2⁻¹⁶ of the branch, then Newton steps kept inside the bracket: the curve
-        # is increasing and concave there, so they converge from either side to machine precision.
-        for _ in range(16):
-            mid = 0.5 * (lo + hi)
-            below = law(mid)[0] < target
-            lo = np.where(below, mid, lo)
-            hi = np.where(below, hi, mid)
-        vs = 0.5 * (lo + hi)
         for _ in range(4):
             value, slope = law(vs)
             vs = np.clip(vs + (target - value) / np.maximum(slope, 1e-12), lo, hi)
