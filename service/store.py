@@ -162,8 +162,8 @@ _TOTALS = (
     END""",
 )
 """The count and bytes of the stored plans, kept by triggers in every write's transaction: the
-bounds are checked against them, not by reading the plans table (a put into a full store of
-5 000 plans: 6.6 ms with a running sum over them, 0.3 ms with the totals)."""
+bounds are checked against them, not by reading the plans table (`bench/store_put.py`: a put into
+a full store of 5 000 plans p50 6.62 ms with a running sum over them, 0.28 ms with the totals)."""
 
 
 class SqlitePlanStore:

@@ -90,7 +90,7 @@ _MIGRATIONS: dict[int, tuple[str, ...]] = {
 """Version → the statements that bring the schema from the version before to it. Version 2
 keeps the plans' count and bytes in `plan_totals` (by a trigger, in each write's transaction):
 the bounds are checked against them instead of a running sum over every plan at every put
-(a put into a full store of 3 000 plans: 5.3 ms before, 1.3 ms)."""
+(`bench/store_put.py`: a put into a full store of 5 000 plans p50 8.10 ms before, 1.68 ms)."""
 
 
 def split_url(url: str) -> tuple[str, str]:
