@@ -129,12 +129,11 @@ def build_mesh(
     if grading is not None:
         nodes = grading.nodes_m(cuts)
     else:
-        counts = segments_per_piece(cuts.tolist(), target)
-        inner = [
-            np.linspace(a, b, k, endpoint=False)
-            for a, b, k in zip(cuts[:-1], cuts[1:], counts, strict=True)
-        ]
-        nodes = np.concatenate([*inner, np.array([end_m])])
+        counts = np.array(segments_per_piece(cuts.tolist(), target))
+        piece = np.repeat(np.arange(len(counts)), counts)
+        step = np.arange(len(piece)) - (np.cumsum(counts) - counts)[piece]
+        inner = cuts[piece] + np.diff(cuts)[piece] * step / counts[piece]
+        nodes = np.concatenate([inner, np.array([end_m])])
     if len(nodes) < 3:  # one piece of one segment: a program needs two
         nodes = np.linspace(start_m, end_m, 3)
     standstill = [nodes[0]] if grade_start else []
