@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cached_property
@@ -37,6 +38,7 @@ class Envelope:
     intercepts: np.ndarray
     hyperbola_a: np.ndarray
     hyperbola_c: np.ndarray
+
     def limit(self, v_mps: np.ndarray | float) -> np.ndarray:
         """Largest force (N) at speed v (m/s)."""
         v = np.atleast_1d(np.asarray(v_mps, float))
@@ -123,6 +125,7 @@ def _envelope(
 MODELS_KEPT = 32
 """Train models a process keeps, by spec (the oldest goes first)."""
 _MODELS: dict[str, TrainModel] = {}
+_MODELS_LOCK = threading.Lock()
 
 
 @dataclass(frozen=True)
@@ -147,11 +150,12 @@ class TrainModel:
         """The model numbers of a wire `TrainSpec`: one model per distinct spec in a process
         (its envelopes keep what they derived, such as branch onsets and masks, across plans)."""
         key = spec.model_dump_json()
-        model = _MODELS.get(key)
-        if model is None:
-            if len(_MODELS) >= MODELS_KEPT:
-                _MODELS.pop(next(iter(_MODELS)))
-            model = _MODELS[key] = cls._derive(spec)
+        with _MODELS_LOCK:  # the service's thread-mode solvers share it
+            model = _MODELS.get(key)
+            if model is None:
+                if len(_MODELS) >= MODELS_KEPT:
+                    _MODELS.pop(next(iter(_MODELS)))
+                model = _MODELS[key] = cls._derive(spec)
         return model
 
     @classmethod
