@@ -324,6 +324,8 @@ class NodeEnvelope(Term):
     a/√b ≥ a(3v0² − b)/(2v0³) and √b ≤ (b + v0²)/2v0. A rising line F ≤ k u + c is convex as it
     is. A hyperbola's v0 is held at or above the speed where it starts to bind, below which its
     tangent would cut into the flat part of the envelope; the end nodes use their known speeds.
+    Each branch gets its row at the node of a segment where it binds (`_sides`); the check holds
+    the plan to the envelope at both.
     """
 
     name = "node_envelope"
