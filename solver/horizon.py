@@ -14,7 +14,7 @@ import numpy as np
 from schemas.plan import ModelKind, PlanRequest
 from schemas.replan import ReplanOptions
 from solver.feasibility import route_of
-from solver.grading import AFTER_STOP_M, STOP_ZONE_MAX_M
+from solver.grading import ACCELERATING_MPS2, AFTER_STOP_M, STOP_ZONE_MAX_M
 from solver.planner import GUIDE_SEGMENT_M, plan
 from solver.problem import Horizon
 from solver.runstate import RunStart, StandingPlan
@@ -24,6 +24,8 @@ END_ZONE_M = 8_000.0
 """A horizon that would end this close to the line end (m) plans to the end."""
 PAST_CHANGE_M = 5_000.0
 """How far past the last changed rail a horizon reaches (m): room to settle to the reference."""
+FULL_POWER_SHARE = 0.9
+"""A rail force, as a share of the traction envelope, that makes an acceleration full power."""
 ON_TIME_S = 5.0
 """A train within this of the standing plan's time at its position (s) is on that plan's time."""
 
@@ -37,17 +39,40 @@ def horizon_end_m(
     standing plan's (past every wet or icy span without one), and never ends on the approach to
     a stop: an end up to `STOP_ZONE_MAX_M` before one (as far as an approach reaches) moves
     `AFTER_STOP_M` past the stop; an end within `END_ZONE_M` of the line end plans to it."""
-    length_m = request.line.length_m
     end = start_m + horizon_m
     changed = _changed_rail_end_m(request, start_m, standing)
     if changed is not None:
         end = max(end, changed + PAST_CHANGE_M)
+    return _clear_of_stops(request, start_m, end)
+
+
+def _clear_of_stops(request: PlanRequest, start_m: float, end_m: float) -> float | None:
+    """`end_m` moved past the stop whose approach it is on, or None within `END_ZONE_M` of
+    the line end."""
     for stop in sorted(s.position_m for s in request.timetable.stops if s.position_m > start_m):
-        if stop - STOP_ZONE_MAX_M <= end <= stop + AFTER_STOP_M:
-            end = stop + AFTER_STOP_M
-    if end >= length_m - END_ZONE_M:
-        return None
-    return end
+        if stop - STOP_ZONE_MAX_M <= end_m <= stop + AFTER_STOP_M:
+            end_m = stop + AFTER_STOP_M
+    return None if end_m >= request.line.length_m - END_ZONE_M else end_m
+
+
+def past_acceleration_m(ref: StandingPlan, end_m: float, train: TrainModel) -> float:
+    """`end_m`, or where the reference plan ends the full-power acceleration `end_m` is on (m):
+    a re-plan that reaches the end a little slower than the reference could not catch up with
+    it there, and would have to take traction it does not have. Full power: an acceleration
+    beyond `ACCELERATING_MPS2` with a rail force of `FULL_POWER_SHARE` of the traction envelope
+    or more (a coasting or part-power reference can be caught up with)."""
+    x, v = ref.node_m, ref.node_speed_mps
+    if len(ref.force_n) != len(x) - 1:
+        return end_m
+    accel = np.diff(v**2) / (2 * np.maximum(np.diff(x), 1e-9))
+    envelope = train.traction.limit((v[:-1] + v[1:]) / 2)
+    full = (accel > ACCELERATING_MPS2) & (ref.force_n >= FULL_POWER_SHARE * envelope)
+    k = int(np.searchsorted(x, end_m, side="right")) - 1
+    if not (0 <= k < len(full) and full[k]):
+        return end_m
+    while k < len(full) and full[k]:
+        k += 1
+    return float(x[k])
 
 
 def _changed_rail_end_m(
@@ -130,7 +155,11 @@ def horizon_of(
         return None
     ref = reference_plan(request, start, running_time_s, standing, time_limit_s)
     assert ref.time_price_j_per_s is not None  # a plan held to a running time has its dual
-    route = route_of(request, TrainModel.from_spec(request.train_spec))
+    train = TrainModel.from_spec(request.train_spec)
+    end_m = _clear_of_stops(request, start.position_m, past_acceleration_m(ref, end_m, train))
+    if end_m is None:
+        return None
+    route = route_of(request, train)
     speed = min(_at(ref.node_speed_mps, ref, end_m), float(route.limit_mps(np.array([end_m]))[0]))
     beyond = float(ref.node_time_s[-1]) - _at(ref.node_time_s, ref, end_m)
     return Horizon(

@@ -257,13 +257,14 @@ def at_grip(mesh: Mesh, train: TrainModel, sol: Solution, k: float) -> np.ndarra
 def _settle(ctx: PlanContext, data: ProgramData, sol: Solution) -> tuple[ProgramData, Solution]:
     """Re-solve until u = √b and the node-envelope cuts sit at the plan's own speeds.
 
-    Time to spare (a run that starts or ends at speed): nothing holds u at √b, and a lower u
-    lowers the B·v drag and loosens the falling envelope lines, so the plan is solved again with
-    those at the tangent of √b at its own speeds and the running time fixed to its own arrival,
-    which makes the time cone bind. This comes first: until u = √b the node speeds √b mean
-    little. Node envelope: a plan solved without cuts that exceeds its envelope at a node speed
-    gets cuts at its own speeds, with the running time asked for (a plan held to the envelope
-    may need more time than one that was not); cuts far from a loaded node's speed are placed
+    Time to spare (a run that starts or ends at speed), or time priced (a receding horizon):
+    nothing holds u at √b, and a lower u lowers the B·v drag and loosens the falling envelope
+    lines, so the plan is solved again with those at the tangent of √b at its own speeds — and a
+    running time fixed to its own arrival, which makes the time cone bind (a horizon's price
+    does that already). This comes first: until u = √b the node speeds √b mean little.
+    Node envelope: a plan solved without cuts that exceeds its envelope at a node speed gets
+    cuts at its own speeds, with the running time asked for (a plan held to the envelope may
+    need more time than one that was not); cuts far from a loaded node's speed are placed
     again. A re-solve that turns infeasible leaves the last plan to its checks, but for the
     first node cuts, which are then tried floored (`_floored`) and else leave no plan.
     """
@@ -273,13 +274,15 @@ def _settle(ctx: PlanContext, data: ProgramData, sol: Solution) -> tuple[Program
         update: dict[str, object] = {}
         v = sol.speed_mps
         t = data.boundary.running_time_s
-        if t is not None and bind:
+        if (t is not None or data.boundary.horizon is not None) and bind:
             tight = np.max(np.abs(sol.u**2 - sol.b)) / max(float(sol.b.max()), 1e-9)
             rms, tangent = sol.rms_speed_mps, data.speed_tangent_mps
             settled = tangent is None or np.max(np.abs(rms - tangent)) < TANGENT_SETTLED_MPS
             if not (tight < TIGHTNESS_TOL and settled):
-                arrival = float(sol.segment_time_s(data.mesh.segment_m).sum() + sol.dwell_s.sum())
-                update["boundary"] = replace(data.boundary, running_time_s=min(arrival, t))
+                if t is not None:
+                    arrival = float(sol.segment_time_s(data.mesh.segment_m).sum())
+                    arrival += float(sol.dwell_s.sum())
+                    update["boundary"] = replace(data.boundary, running_time_s=min(arrival, t))
                 update["speed_tangent_mps"] = rms
         if not update and ctx.options.node_envelope:
             if data.node_tangent_mps is None:

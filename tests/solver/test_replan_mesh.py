@@ -247,6 +247,29 @@ def test_horizon_replan_plans_to_its_end_and_prices_the_rest(
     assert priced == pytest.approx(uniform.energy_kwh, rel=1e-3)
 
 
+def test_horizon_does_not_end_on_a_full_power_acceleration(
+    standing: tuple[PlanRequest, PlanOutcome],
+) -> None:
+    """From km 10, 40 km ends at km 50, where the standing plan accelerates at full power from
+    the limit rise at km 49: a re-plan a little slower there could only meet the standing
+    plan's speed with traction the train does not have (a loose u² ≤ b). The horizon ends where
+    that acceleration does, and the plan is exact (its relaxation tight, every check passed)."""
+    request, planned = standing
+    state = _state(planned.response, 10_000.0)
+    wet = _wet(request, state.position_m, state.position_m + 34_500.0)
+    out = _replan_from(planned, wet, state, horizon_m=40_000.0)
+    ref = planned.response.profile.nodes
+    x, v = np.asarray(ref.position_m), np.asarray(ref.speed_mps)
+    accel = np.diff(v**2) / (2 * np.diff(x))
+    assert out.horizon_end_m is not None
+    k = int(np.searchsorted(x, 50_000.0, side="right")) - 1
+    assert accel[k] > 0.1  # the standing plan accelerates hard at km 50 ...
+    j = int(np.searchsorted(x, out.horizon_end_m)) - 1
+    assert out.horizon_end_m > 50_000.0 and accel[j + 1] < 0.1  # ... and not where it ends
+    tight = next(c for c in out.checks if c.name == "relaxation_u2_b")
+    assert tight.passed and out.checks_passed
+
+
 def test_horizon_reaching_the_approach_to_the_terminus_plans_the_whole_rest(
     standing: tuple[PlanRequest, PlanOutcome], graded: PlanResponse
 ) -> None:
