@@ -24,7 +24,10 @@ class AdhesionLaw(Term):
     ψ(√b): a lower bound, so the relaxation cannot loosen the limit). The four planes imply
     Γ_L ≤ γ ≤ Γ_U wherever Ψ_U > Ψ_L; ψ's own box adds rows only where it is tighter than
     0 ≤ b̄ ≤ limit² already makes it — but on every segment for a refinement's windows, whose
-    programs then share one structure.
+    programs then share one structure. With Ψ_L ≥ 0 the planes also imply |μ| ≤ ψ Γ; a tangent
+    placed at a low speed, steep and running below zero before the segment's limit, gives
+    Ψ_L < 0, and there the planes reach above ψ γ_peak (2.2 % at 4.6 m/s leaving a stop on very
+    low adhesion): such segments get the limit itself, |μ| ≤ γ_peak ψ.
     """
 
     name = "adhesion_law"
@@ -56,6 +59,11 @@ class AdhesionLaw(Term):
         bk.le(bk.mul(pu, gam) + bk.mul(gu, psi_) - pu * gu - mu)
         bk.le(mu - bk.mul(pu, gam) - bk.mul(gl, psi_) + pu * gl)
         bk.le(mu - bk.mul(pl, gam) - bk.mul(gu, psi_) + pl * gu)
+        below = np.flatnonzero(pl < 0)
+        if len(below):
+            peak_psi = bk.mul(a.gamma_peak[below], psi_[below])
+            bk.le(mu[below] - peak_psi)
+            bk.le(-mu[below] - peak_psi)
         x.update(vs=vs, mu=mu, psi=psi_)
 
     def checks(self, ctx: CheckContext) -> list[Check]:

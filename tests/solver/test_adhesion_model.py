@@ -6,6 +6,8 @@ tests hold the plan to the physics rather than to the solver's report of itself.
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -284,3 +286,29 @@ def test_minimum_running_time_agrees_with_the_infeasibility_report() -> None:
         "passes every check"
     )
     assert t_min == pytest.approx(reported, rel=0.01)
+
+
+def test_leaving_a_stop_on_very_low_adhesion_keeps_to_the_true_law() -> None:
+    """Leaving Eastfield (km 49 of the 150 km journey) on very low adhesion: the ψ tangents at
+    4–6 m/s are steep and run below zero before the limit, so the McCormick box's Ψ_L < 0 and
+    its planes alone would allow 2.2 % more than k ψ(v) γ_peak W g there."""
+    from service.examples import EXAMPLES_DIR
+
+    data = json.loads((EXAMPLES_DIR / "journey_150km.json").read_text())
+    data["rail_conditions"] = [
+        {"start_m": 31_032.0, "end_m": 70_983.0, "condition": "very_low_adhesion"}
+    ]
+    response = plan(PlanRequest.model_validate(data)).response
+    assert not failed_enforced_checks(response)
+    seg = response.profile.segments
+    mid = (np.asarray(seg.start_m) + np.asarray(seg.end_m)) / 2
+    nodes = response.profile.nodes
+    b = np.asarray(nodes.speed_mps) ** 2
+    v_rms = np.sqrt((b[:-1] + b[1:]) / 2)
+    peak = creep_curve(RailCondition.very_low_adhesion).peak
+    limit = K * psi(v_rms) * peak * W_G
+    leaving = (mid > 49_000.0) & (mid < 49_200.0)
+    assert leaving.sum() >= 3 and v_rms[leaving].max() < 12.0
+    fel = np.abs(np.asarray(seg.adhesion_force_n))
+    assert np.all(fel[leaving] <= limit[leaving] * (1 + 1e-3))
+    assert np.max(fel[leaving] / limit[leaving]) > 0.97  # it leaves at the limit
