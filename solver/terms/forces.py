@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 
 from schemas.plan import Check
+from solver.mesh import Mesh
 from solver.problem import ProgramData
 from solver.scales import F0, L0, V0
 from solver.solution import Solution
@@ -155,21 +156,29 @@ class MotorEnvelope(Term):
                     bk.le(sign * fm[i] - bk.mul(-a_s / w**2, v[i]) - 2 * a_s / w - c0 / F0)
 
     def checks(self, ctx: CheckContext) -> list[Check]:
-        train, f = ctx.data.train, ctx.sol.motor_force_n
-        v_time = ctx.mesh.segment_m / ctx.segment_time_s
-        over = max(
-            float((f / np.maximum(train.traction.limit(v_time), 1.0) - 1).max()),
-            float((-f / np.maximum(train.regen.limit(v_time), 1.0) - 1).max()),
-            -1.0,
-        )
         return [
             check(
                 "motor_envelope",
-                over,
-                2e-3,
+                mean_envelope_excess(ctx.data.train, ctx.mesh, ctx.sol),
+                MOTOR_ENVELOPE_TOL,
                 "max F_m / envelope(D/t) − 1 over traction and regen (t from the node speeds)",
             )
         ]
+
+
+MOTOR_ENVELOPE_TOL = 2e-3
+"""Largest share by which F_m may exceed the envelope at its segment's mean speed D/t."""
+
+
+def mean_envelope_excess(train: TrainModel, mesh: Mesh, sol: Solution) -> float:
+    """max F_m / envelope(D/t) − 1 over traction and regen, t from the node speeds."""
+    f = sol.motor_force_n
+    v_time = mesh.segment_m / sol.segment_time_s(mesh.segment_m)
+    return max(
+        float((f / np.maximum(train.traction.limit(v_time), 1.0) - 1).max()),
+        float((-f / np.maximum(train.regen.limit(v_time), 1.0) - 1).max()),
+        -1.0,
+    )
 
 
 NODE_ENVELOPE_TOL = 5e-3
@@ -297,9 +306,14 @@ def node_cuts_settled(data: ProgramData, sol: Solution) -> bool:
     """Whether no binding node cut gives away more than `NODE_CUT_GIVEAWAY` of the envelope at
     the plan's own node speed (a cut far from its tangent point holds the plan below an envelope
     it could use: the planner then places the cuts again at the plan's speeds), and the plan
-    keeps within its envelope at every node speed (a branch left out may bind where the plan
-    strayed from the tangent points)."""
-    if node_envelope_excess(data.train, sol) > NODE_ENVELOPE_TOL:
+    keeps within its envelope at every node speed and at every segment's mean speed (a branch
+    left out may bind where the plan strayed from the tangent points, and a cut at one node of a
+    segment holds the other and the mean speed only while the plan's node speeds keep the order
+    of the tangent points)."""
+    if (
+        node_envelope_excess(data.train, sol) > NODE_ENVELOPE_TOL
+        or mean_envelope_excess(data.train, data.mesh, sol) > MOTOR_ENVELOPE_TOL
+    ):
         return False
     fm, b, u = sol.motor_force_n / F0, sol.b / V0**2, sol.u / V0
     v = sol.speed_mps
