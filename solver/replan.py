@@ -54,7 +54,8 @@ def replan(
     to brake for a limit ahead gets the hardest braking the train allows and a warning.
     `options.replan_mesh` graded (the default) meshes finely only where the speed turns
     (`solver.grading`); the response lists the coarse stretches. `options.horizon_m` plans only
-    that far (`solver.horizon`), the time beyond priced at the reference plan's dual.
+    that far (`solver.horizon`), the time beyond priced at the reference plan's dual; a horizon
+    plan that fails its checks gives way to the rest planned whole.
     Raises `ProgramInfeasible` when no run from the state exists (a grade it cannot climb).
     """
     options = options or ReplanOptions()
@@ -89,7 +90,12 @@ def replan(
         try:
             horizon = horizon_of(request, start, remaining_s, options, standing, time_limit_s)
             if horizon is not None:
-                return answer(plan(request, running_time_s=remaining_s, horizon=horizon, **common))
+                ahead = plan(request, running_time_s=remaining_s, horizon=horizon, **common)
+                if ahead.response.checks_passed:
+                    return answer(ahead)
+                # An end the train cannot reach as the reference does (a conventional
+                # reference leaving a stop faster than the adhesion allows) leaves no exact
+                # plan to it: the rest is planned whole.
         except ProgramInfeasible:
             pass  # the rest planned whole says how late the train runs, or why it cannot
     if remaining_s > 0:

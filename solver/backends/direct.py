@@ -96,7 +96,8 @@ class DirectBackend(TermLedger):
     ) -> RawResult:
         """Solve with Clarabel (reusing `reuse`'s solver where the structure repeats), again
         with iterative refinement if the first answer is not `Solved` (or with it from the
-        start, `refine`); the wall time covers setup and solve (both, if two)."""
+        start, `refine`), keeping the first where the second has no outcome of its own; the
+        wall time covers setup and solve (both, if two)."""
         self.program.minimize(self._objective)
         started = time.perf_counter()
         result = self.program.solve(
@@ -106,8 +107,12 @@ class DirectBackend(TermLedger):
         if result.status != "Solved" and not refine:
             left = time_limit_s - (time.perf_counter() - started)
             if left > 0:
-                result = self.program.solve(clarabel_settings(left, refine=True))
+                again = self.program.solve(clarabel_settings(left, refine=True))
                 refined = True
+                # A retry that stops short (insufficient progress) says less than a first
+                # answer with a meaning of its own, such as an infeasibility certificate.
+                if again.status in CLARABEL_OUTCOMES or result.status not in CLARABEL_OUTCOMES:
+                    result = again
             result = replace(result, solve_s=time.perf_counter() - started)
         outcome = CLARABEL_OUTCOMES.get(result.status, Outcome.failed)
         values, duals = {}, {}

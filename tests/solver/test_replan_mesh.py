@@ -26,6 +26,7 @@ from solver.grading import (
 from solver.planner import PlanOutcome, plan
 from solver.replan import replan
 from solver.runstate import StandingPlan
+from solver.train import TrainModel
 
 AT_M = 20_500.0
 WET_TO_M = 55_000.0
@@ -268,6 +269,62 @@ def test_horizon_does_not_end_on_a_full_power_acceleration(
     assert out.horizon_end_m > 50_000.0 and accel[j + 1] < 0.1  # ... and not where it ends
     tight = next(c for c in out.checks if c.name == "relaxation_u2_b")
     assert tight.passed and out.checks_passed
+
+
+def test_node_cuts_follow_a_plan_that_turns_its_node_speeds(
+    standing: tuple[PlanRequest, PlanOutcome],
+) -> None:
+    """At km 63.2 the standing plan cruises: its tangent speeds at both ends of the first
+    segment nearly agree, the faster (by a mm/s) gets the hyperbola's cut, and the re-plan,
+    which accelerates there, would exceed its envelope at the mean speed by 0.23 %. The cuts
+    are placed again at the plan's own speeds, and the plan keeps to its envelope."""
+    request, planned = standing
+    state = _state(planned.response, 63_200.0)
+    data = request.model_dump(mode="json")
+    data["rail_conditions"] = [
+        {"start_m": 63_292.0, "end_m": 91_692.0, "condition": "low_adhesion"}
+    ]
+    out = _replan_from(planned, PlanRequest.model_validate(data), state)
+    assert out.checks_passed
+    train = TrainModel.from_spec(request.train_spec)
+    seg, nodes = out.profile.segments, out.profile.nodes
+    v = np.asarray(nodes.speed_mps)
+    mean_v = (v[:-1] + v[1:]) / 2  # D / t with t = 2D / (v_left + v_right)
+    f = np.asarray(seg.motor_force_n)
+    assert np.all(f <= train.traction.limit(mean_v) * (1 + 2e-3))
+
+
+def test_horizon_the_train_cannot_reach_as_its_reference_does_plans_the_whole_rest() -> None:
+    """An inline re-plan of the 150 km journey at km 58 (wet km 62.6–80.2): its reference, a
+    coarse conventional plan, leaves Norbridge (km 99) faster than the adhesion lets the train,
+    so no exact plan meets the reference's speed where the horizon would end (only a loose
+    u² ≤ b does). The rest is planned whole instead, to the line end, every check passed."""
+    request = _request("journey_150km.json")
+    planned = plan(request)
+    state = _state(planned.response, 57_951.0)
+    wet = _wet(request, 62_583.0, 80_199.0)
+    out = _replan_from(planned, wet, state, inline=True, horizon_m=40_000.0)
+    assert out.horizon_end_m is None
+    assert out.profile.nodes.position_m[-1] == pytest.approx(request.line.length_m)
+    assert out.checks_passed
+
+
+@pytest.mark.parametrize("mesh", ["graded", "uniform"])
+def test_delayed_replan_on_very_low_adhesion_is_exact(mesh: str) -> None:
+    """The regional journey from km 8.1 with very low adhesion over km 9.7–49.4 cannot keep its
+    time: the fastest run, whose energy rows stay tight (Σ e is the forces' energy) and whose
+    solve converges on both meshes."""
+    request = _request("journey_regional_60km.json")
+    planned = plan(request)
+    state = _state(planned.response, 8_105.0)
+    data = request.model_dump(mode="json")
+    data["rail_conditions"] = [
+        {"start_m": 9_731.0, "end_m": 49_446.0, "condition": "very_low_adhesion"}
+    ]
+    out = _replan_from(planned, PlanRequest.model_validate(data), state, replan_mesh=mesh)
+    assert out.status.value == "delayed" and out.predicted_delay_s > 100
+    split = next(c for c in out.checks if c.name == "energy_split")
+    assert split.value < 1e-3 and out.checks_passed
 
 
 def test_horizon_reaching_the_approach_to_the_terminus_plans_the_whole_rest(
