@@ -509,9 +509,10 @@ def _diagnose(ctx: PlanContext, mesh: Mesh, boundary: Boundary) -> ProgramInfeas
             InfeasibleKind.timing_window,
             field="timetable.timing_points",
         )
+    ahead = "a lower speed limit or a stop ahead" if halts else "a lower speed limit ahead"
     return ProgramInfeasible(
         f"the train cannot brake from its start speed {boundary.start_speed_mps * 3.6:.1f} km/h "
-        "to a lower speed limit ahead: no running time is long enough",
+        f"to {ahead}: no running time is long enough",
         InfeasibleKind.start_speed,
     )
 

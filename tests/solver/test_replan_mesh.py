@@ -15,6 +15,7 @@ import pytest
 from schemas.plan import PlanRequest, PlanResponse
 from schemas.replan import ReplanOptions, RunState
 from service.examples import EXAMPLES_DIR
+from solver.errors import InfeasibleKind, ProgramInfeasible
 from solver.grading import (
     BEFORE_STOP_M,
     COARSEST_M,
@@ -325,6 +326,17 @@ def test_delayed_replan_on_very_low_adhesion_is_exact(mesh: str) -> None:
     assert out.status.value == "delayed" and out.predicted_delay_s > 100
     split = next(c for c in out.checks if c.name == "energy_split")
     assert split.value < 1e-3 and out.checks_passed
+
+
+def test_a_train_too_fast_to_stop_at_the_next_station_is_told_so() -> None:
+    """1.7 km before Norbridge at 165 km/h, the rail turning wet: no braking stops it there."""
+    request = _request("journey_150km.json")
+    planned = plan(request)
+    state = _state(planned.response, 97_319.0)
+    wet = _wet(request, state.position_m, 128_448.0)
+    with pytest.raises(ProgramInfeasible, match="a lower speed limit or a stop ahead") as exc:
+        _replan_from(planned, wet, state)
+    assert exc.value.kind is InfeasibleKind.start_speed
 
 
 def test_horizon_reaching_the_approach_to_the_terminus_plans_the_whole_rest(
