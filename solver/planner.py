@@ -40,6 +40,7 @@ from solver.surrogates import (
     refine,
 )
 from solver.terms.forces import NODE_ENVELOPE_TOL, node_cuts_settled, node_envelope_excess
+from solver.terms.kinematics import WINDOW_TOL_S, early_s
 from solver.train import G, TrainModel
 
 GUIDE_SEGMENT_M = 400.0
@@ -262,6 +263,10 @@ def _settle(ctx: PlanContext, data: ProgramData, sol: Solution) -> tuple[Program
     lines, so the plan is solved again with those at the tangent of √b at its own speeds — and a
     running time fixed to its own arrival, which makes the time cone bind (a horizon's price
     does that already). This comes first: until u = √b the node speeds √b mean little.
+    Earliest times (timing points, stops) bound the cumulative τ, which a plan may lengthen
+    with u < √b instead of running slower: one that reaches such a point early by its node
+    speeds is solved again with the earliest times held by those speeds' own time, linearised
+    at its speeds (this comes before the rest, whose arrival it corrupts).
     Node envelope: a plan solved without cuts that exceeds its envelope at a node speed gets
     cuts at its own speeds, with the running time asked for (a plan held to the envelope may
     need more time than one that was not); cuts far from a loaded node's speed are placed
@@ -274,7 +279,9 @@ def _settle(ctx: PlanContext, data: ProgramData, sol: Solution) -> tuple[Program
         update: dict[str, object] = {}
         v = sol.speed_mps
         t = data.boundary.running_time_s
-        if (t is not None or data.boundary.horizon is not None) and bind:
+        if early_s(data, sol) > WINDOW_TOL_S:
+            update["window_tangent_mps"] = v
+        elif (t is not None or data.boundary.horizon is not None) and bind:
             tight = np.max(np.abs(sol.u**2 - sol.b)) / max(float(sol.b.max()), 1e-9)
             rms, tangent = sol.rms_speed_mps, data.speed_tangent_mps
             settled = tangent is None or np.max(np.abs(rms - tangent)) < TANGENT_SETTLED_MPS

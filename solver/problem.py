@@ -99,7 +99,8 @@ class ProgramData:
     `speed_tangent_mps` (per segment): evaluate the B·v drag and the motor envelope at
     (b̄ + v0²)/2v0 ≥ √b̄, the tangent of √b at v0, instead of at ū (a plan with time to spare).
     `node_tangent_mps` (per node): place the envelope-at-node-speed cuts there; None leaves
-    them out.
+    them out. `window_tangent_mps` (per node): hold every earliest time at a timing point or a
+    stop by the node speeds' own time, linearised there (§2.2); None holds it by τ alone.
     """
 
     mesh: Mesh
@@ -108,6 +109,7 @@ class ProgramData:
     adhesion: AdhesionSetup | None = None
     speed_tangent_mps: np.ndarray | None = None
     node_tangent_mps: np.ndarray | None = None
+    window_tangent_mps: np.ndarray | None = None
     halts: tuple[Halt, ...] = ()
     windows: tuple[Window, ...] = ()
 

@@ -7,6 +7,7 @@ import numpy as np
 from schemas.plan import Check
 from solver.problem import ProgramData
 from solver.scales import E0, L0, OVERSPEED_WEIGHT, T0, V0
+from solver.solution import Solution
 from solver.terms.base import Backend, CheckContext, Handles, Term, check, square_le
 
 
@@ -64,6 +65,17 @@ class Kinematics(Term):
 
 WINDOW_TOL_S = 1.0
 """How far (s) a returned time may sit outside its window or short of its dwell."""
+WINDOW_TANGENT_FLOOR_MPS = 0.5
+"""Least speed at which the earliest-time rows place their tangent (a stop's node is at rest)."""
+
+
+def early_s(data: ProgramData, sol: Solution) -> float:
+    """How much earlier (s) than its earliest time the plan reaches a timing point or a stop by
+    its node speeds (−inf without earliest times)."""
+    times = sol.node_time_s(data.mesh.segment_m, tuple(h.node for h in data.halts))
+    early = [at - times[h.node] for h in data.halts if (at := h.earliest_arrival_s) is not None]
+    early += [at - times[w.node] for w in data.windows if (at := w.earliest_s) is not None]
+    return max(early, default=-np.inf)
 
 
 class RunningTime(Term):
@@ -94,6 +106,8 @@ class RunningTime(Term):
             self._windows(data, x, bk)
         elif data.windows:
             self._windows(data, x, bk)
+        if data.window_tangent_mps is not None:
+            self._earliest_by_speeds(data, x, bk)
         t, horizon = data.boundary.running_time_s, data.boundary.horizon
         if t is not None:
             bk.le(total - t / T0, dual="running_time")
@@ -133,6 +147,30 @@ class RunningTime(Term):
                     j = halt_at[node]
                     bk.le(h.earliest_departure_s / T0 - t[k : k + 1] - x.dwell[j : j + 1])
             prev, prev_t = node, t[k : k + 1]
+
+    @staticmethod
+    def _earliest_by_speeds(data: ProgramData, x: Handles, bk: Backend) -> None:
+        """Each earliest time held by the node speeds' own time, Σ 2D/(√b_{i−1} + √b_i) plus the
+        dwell before: τ only bounds the time from below, so a window that wants time can take it
+        from τ without the train being slower (u < √b). The time is convex in b, so its tangent
+        at the window tangent speeds lies below it and the row is conservative."""
+        earliest = [(h.node, h.earliest_arrival_s) for h in data.halts]
+        earliest += [(w.node, w.earliest_s) for w in data.windows]
+        assert data.window_tangent_mps is not None
+        d = data.mesh.segment_m / L0
+        s = np.maximum(data.window_tangent_mps, WINDOW_TANGENT_FLOOR_MPS) / V0
+        sl, sr = s[:-1], s[1:]
+        t0 = 2 * d / (sl + sr)
+        gl, gr = -d / ((sl + sr) ** 2 * sl), -d / ((sl + sr) ** 2 * sr)
+        tangent = bk.mul(gl, x.b[:-1]) + bk.mul(gr, x.b[1:]) + (t0 - gl * sl**2 - gr * sr**2)
+        for node, at_s in earliest:
+            if at_s is None:
+                continue
+            time = bk.sum(tangent[:node])
+            before = [k for k, h in enumerate(data.halts) if h.node < node]
+            if before:
+                time = time + bk.sum(x.dwell[np.array(before)])
+            bk.le(at_s / T0 - time)
 
     def checks(self, ctx: CheckContext) -> list[Check]:
         data, sol = ctx.data, ctx.sol
