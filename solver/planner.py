@@ -501,15 +501,14 @@ def _diagnose(ctx: PlanContext, mesh: Mesh, boundary: Boundary) -> ProgramInfeas
         setup = ctx.setup(mesh, 0.7 * mesh.speed_limit_mps, np.zeros(mesh.n))
     from_rest = Boundary(0.0, boundary.end_speed_mps, None)
     open_halts = ctx.timetable(mesh, windows=False)[0]
-    try:
-        ctx.fresh_clock().run(ProgramData(mesh, ctx.train, from_rest, setup, halts=open_halts))
-    except Infeasible:
+    if not _runs(ctx, ProgramData(mesh, ctx.train, from_rest, setup, halts=open_halts)):
         return ProgramInfeasible(
             "the train cannot run this line with its traction (a gradient too steep to climb "
             "or an end speed it cannot reach under the limits): no running time is long enough",
             InfeasibleKind.traction,
         )
-    if windowed:
+    fastest = replace(boundary, running_time_s=None)
+    if windowed and _runs(ctx, ProgramData(mesh, ctx.train, fastest, setup, halts=open_halts)):
         return ProgramInfeasible(
             "the windows of the stops and timing points cannot all be met by one run (an "
             "earliest time too late for a later latest one): widen a window",
@@ -522,6 +521,15 @@ def _diagnose(ctx: PlanContext, mesh: Mesh, boundary: Boundary) -> ProgramInfeas
         f"to {ahead}: no running time is long enough",
         InfeasibleKind.start_speed,
     )
+
+
+def _runs(ctx: PlanContext, data: ProgramData) -> bool:
+    """Whether `data` has a plan."""
+    try:
+        ctx.fresh_clock().run(data)
+    except Infeasible:
+        return False
+    return True
 
 
 def _window_reason(ctx: PlanContext, mesh: Mesh, boundary: Boundary) -> ProgramInfeasible | None:

@@ -51,7 +51,8 @@ def replan(
     `request` already carries what changed. When the time left is below the minimum, or a
     window ahead can no longer be met, the answer is the fastest run without the windows,
     `status: delayed`, with `predicted_delay_s` at the line end and per stop. A train too fast
-    to brake for a limit ahead gets the hardest braking the train allows and a warning.
+    to brake for a limit ahead gets the hardest braking the train allows and a warning (and,
+    where its windows then leave no plan, the fastest run without them, `status: delayed`).
     `options.replan_mesh` graded (the default) meshes finely only where the speed turns
     (`solver.grading`); the response lists the coarse stretches. `options.horizon_m` plans only
     that far (`solver.horizon`), the time beyond priced at the reference plan's dual; a horizon
@@ -102,7 +103,11 @@ def replan(
         try:
             return answer(plan(request, running_time_s=remaining_s, **common))
         except ProgramInfeasible as exc:
-            if exc.kind not in (InfeasibleKind.running_time, InfeasibleKind.timing_window):
+            # A train too fast to brake in time whose windows are what leaves no plan (it runs
+            # late already) gets the fastest run without them, with the hardest braking.
+            too_fast = exc.kind is InfeasibleKind.start_speed and _has_windows(request)
+            timetable = exc.kind in (InfeasibleKind.running_time, InfeasibleKind.timing_window)
+            if not (timetable or too_fast):
                 raise
     fastest = plan(without_windows(request), minimum_time=True, **common)
     stops = [_delayed_stop(stop, request, standing) for stop in fastest.response.stops]
@@ -120,6 +125,16 @@ def replan(
             f"{delay_s:.0f} s late",
         ],
     )
+
+
+def _has_windows(request: PlanRequest) -> bool:
+    """Whether a stop or timing point of the request has a window."""
+    tt = request.timetable
+    stop_bounds = (
+        (s.earliest_arrival_s, s.latest_arrival_s, s.earliest_departure_s) for s in tt.stops
+    )
+    point_bounds = ((p.earliest_s, p.latest_s) for p in tt.timing_points)
+    return any(b is not None for bounds in (*stop_bounds, *point_bounds) for b in bounds)
 
 
 def _delayed_stop(stop: StopTime, request: PlanRequest, standing: StandingPlan | None) -> StopTime:

@@ -339,6 +339,55 @@ def test_a_train_too_fast_to_stop_at_the_next_station_is_told_so() -> None:
     assert exc.value.kind is InfeasibleKind.start_speed
 
 
+def test_a_timing_point_s_earliest_time_holds_by_the_node_speeds() -> None:
+    """The regional journey from km 14.5 (a restriction ahead, very low adhesion before Ashford
+    Cross): coasting, the train would pass the Fenwick loop (km 20) 6.6 s before its earliest
+    time. The time variables bound the time only from below, so the first solve met the window
+    with u < √b instead of running slower; the plan passes the loop no earlier than asked by
+    its own node speeds, every check passed."""
+    request = _request("journey_regional_60km.json")
+    planned = plan(request)
+    state = _state(planned.response, 14_500.0)
+    data = request.model_dump(mode="json")
+    data["rail_conditions"] = [
+        {"start_m": 24_200.0, "end_m": 27_900.0, "condition": "very_low_adhesion"}
+    ]
+    data["line"]["speed_restrictions"] = [
+        {"start_m": 36_600.0, "end_m": 40_600.0, "limit_kmh": 160.0}
+    ]
+    out = _replan_from(planned, PlanRequest.model_validate(data), state)
+    assert out.checks_passed
+    nodes = out.profile.nodes
+    x, v = np.asarray(nodes.position_m), np.asarray(nodes.speed_mps)
+    k = int(np.argmin(np.abs(x - 20_000.0)))
+    passing_s = state.elapsed_s + float(np.sum(2 * np.diff(x)[:k] / (v[:-1] + v[1:])[:k]))
+    earliest = request.timetable.timing_points[0].earliest_s
+    assert earliest is not None and passing_s >= earliest - 1.0
+
+
+def test_a_late_train_too_fast_to_brake_for_a_restriction_gets_the_hardest_braking() -> None:
+    """The 150 km journey at km 64.3 and 273 km/h, 102 s late, a 60 km/h restriction 1.7 km
+    ahead on low adhesion: no braking makes it, and the windows cannot be met either. The
+    answer is the fastest run without them, braking as hard as allowed, over the restriction
+    by what it cannot shed, and says both."""
+    request = _request("journey_150km.json")
+    planned = plan(request)
+    state = _state(planned.response, 64_270.0)
+    state = state.model_copy(update={"elapsed_s": state.elapsed_s + 102.0})
+    data = request.model_dump(mode="json")
+    data["rail_conditions"] = [
+        {"start_m": 64_300.0, "end_m": 72_400.0, "condition": "low_adhesion"}
+    ]
+    data["line"]["speed_restrictions"] = [
+        {"start_m": 66_000.0, "end_m": 68_800.0, "limit_kmh": 60.0}
+    ]
+    out = _replan_from(planned, PlanRequest.model_validate(data), state, inline=True)
+    assert out.status.value == "delayed" and out.predicted_delay_s > 0
+    assert any("cannot brake in time for the 60 km/h limit" in w for w in out.warnings)
+    failed = [c.name for c in out.checks if c.enforced and not c.passed]
+    assert failed == ["speed_limit"]
+
+
 def test_horizon_reaching_the_approach_to_the_terminus_plans_the_whole_rest(
     standing: tuple[PlanRequest, PlanOutcome], graded: PlanResponse
 ) -> None:
