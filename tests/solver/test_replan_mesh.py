@@ -50,8 +50,24 @@ def _state(response: PlanResponse, position_m: float) -> RunState:
 
 
 def _wet(request: PlanRequest, start_m: float, end_m: float) -> PlanRequest:
+    return _changed(request, (start_m, end_m, "wet"))
+
+
+def _changed(
+    request: PlanRequest,
+    rail: tuple[float, float, str],
+    restriction: tuple[float, float, float] | None = None,
+) -> PlanRequest:
+    """`request` with one rail-condition span (start, end m, condition) and, if given, one
+    temporary restriction (start, end m, km/h)."""
     data = request.model_dump(mode="json")
-    data["rail_conditions"] = [{"start_m": start_m, "end_m": end_m, "condition": "wet"}]
+    start_m, end_m, condition = rail
+    data["rail_conditions"] = [{"start_m": start_m, "end_m": end_m, "condition": condition}]
+    if restriction is not None:
+        start_m, end_m, limit_kmh = restriction
+        data["line"]["speed_restrictions"] = [
+            {"start_m": start_m, "end_m": end_m, "limit_kmh": limit_kmh}
+        ]
     return PlanRequest.model_validate_json(json.dumps(data))
 
 
@@ -281,11 +297,8 @@ def test_node_cuts_follow_a_plan_that_turns_its_node_speeds(
     are placed again at the plan's own speeds, and the plan keeps to its envelope."""
     request, planned = standing
     state = _state(planned.response, 63_200.0)
-    data = request.model_dump(mode="json")
-    data["rail_conditions"] = [
-        {"start_m": 63_292.0, "end_m": 91_692.0, "condition": "low_adhesion"}
-    ]
-    out = _replan_from(planned, PlanRequest.model_validate(data), state)
+    changed = _changed(request, (63_292.0, 91_692.0, "low_adhesion"))
+    out = _replan_from(planned, changed, state)
     assert out.checks_passed
     train = TrainModel.from_spec(request.train_spec)
     seg, nodes = out.profile.segments, out.profile.nodes
@@ -295,13 +308,14 @@ def test_node_cuts_follow_a_plan_that_turns_its_node_speeds(
     assert np.all(f <= train.traction.limit(mean_v) * (1 + 2e-3))
 
 
-def test_horizon_the_train_cannot_reach_as_its_reference_does_plans_the_whole_rest() -> None:
+def test_horizon_the_train_cannot_reach_as_its_reference_does_plans_the_whole_rest(
+    journey: tuple[PlanRequest, PlanOutcome],
+) -> None:
     """An inline re-plan of the 150 km journey at km 58 (wet km 62.6–80.2): its reference, a
     coarse conventional plan, leaves Norbridge (km 99) faster than the adhesion lets the train,
     so no exact plan meets the reference's speed where the horizon would end (only a loose
     u² ≤ b does). The rest is planned whole instead, to the line end, every check passed."""
-    request = _request("journey_150km.json")
-    planned = plan(request)
+    request, planned = journey
     state = _state(planned.response, 57_951.0)
     wet = _wet(request, 62_583.0, 80_199.0)
     out = _replan_from(planned, wet, state, inline=True, horizon_m=40_000.0)
@@ -311,27 +325,26 @@ def test_horizon_the_train_cannot_reach_as_its_reference_does_plans_the_whole_re
 
 
 @pytest.mark.parametrize("mesh", ["graded", "uniform"])
-def test_delayed_replan_on_very_low_adhesion_is_exact(mesh: str) -> None:
+def test_delayed_replan_on_very_low_adhesion_is_exact(
+    regional: tuple[PlanRequest, PlanOutcome], mesh: str
+) -> None:
     """The regional journey from km 8.1 with very low adhesion over km 9.7–49.4 cannot keep its
     time: the fastest run, whose energy rows stay tight (Σ e is the forces' energy) and whose
     solve converges on both meshes."""
-    request = _request("journey_regional_60km.json")
-    planned = plan(request)
+    request, planned = regional
     state = _state(planned.response, 8_105.0)
-    data = request.model_dump(mode="json")
-    data["rail_conditions"] = [
-        {"start_m": 9_731.0, "end_m": 49_446.0, "condition": "very_low_adhesion"}
-    ]
-    out = _replan_from(planned, PlanRequest.model_validate(data), state, replan_mesh=mesh)
+    changed = _changed(request, (9_731.0, 49_446.0, "very_low_adhesion"))
+    out = _replan_from(planned, changed, state, replan_mesh=mesh)
     assert out.status.value == "delayed" and out.predicted_delay_s > 100
     split = next(c for c in out.checks if c.name == "energy_split")
     assert split.value < 1e-3 and out.checks_passed
 
 
-def test_a_train_too_fast_to_stop_at_the_next_station_is_told_so() -> None:
+def test_a_train_too_fast_to_stop_at_the_next_station_is_told_so(
+    journey: tuple[PlanRequest, PlanOutcome],
+) -> None:
     """1.7 km before Norbridge at 165 km/h, the rail turning wet: no braking stops it there."""
-    request = _request("journey_150km.json")
-    planned = plan(request)
+    request, planned = journey
     state = _state(planned.response, 97_319.0)
     wet = _wet(request, state.position_m, 128_448.0)
     with pytest.raises(ProgramInfeasible, match="a lower speed limit or a stop ahead") as exc:
@@ -339,23 +352,20 @@ def test_a_train_too_fast_to_stop_at_the_next_station_is_told_so() -> None:
     assert exc.value.kind is InfeasibleKind.start_speed
 
 
-def test_a_timing_point_s_earliest_time_holds_by_the_node_speeds() -> None:
+def test_a_timing_point_s_earliest_time_holds_by_the_node_speeds(
+    regional: tuple[PlanRequest, PlanOutcome],
+) -> None:
     """The regional journey from km 14.5 (a restriction ahead, very low adhesion before Ashford
     Cross): coasting, the train would pass the Fenwick loop (km 20) 6.6 s before its earliest
     time. The time variables bound the time only from below, so the first solve met the window
     with u < √b instead of running slower; the plan passes the loop no earlier than asked by
     its own node speeds, every check passed."""
-    request = _request("journey_regional_60km.json")
-    planned = plan(request)
+    request, planned = regional
     state = _state(planned.response, 14_500.0)
-    data = request.model_dump(mode="json")
-    data["rail_conditions"] = [
-        {"start_m": 24_200.0, "end_m": 27_900.0, "condition": "very_low_adhesion"}
-    ]
-    data["line"]["speed_restrictions"] = [
-        {"start_m": 36_600.0, "end_m": 40_600.0, "limit_kmh": 160.0}
-    ]
-    out = _replan_from(planned, PlanRequest.model_validate(data), state)
+    changed = _changed(
+        request, (24_200.0, 27_900.0, "very_low_adhesion"), (36_600.0, 40_600.0, 160.0)
+    )
+    out = _replan_from(planned, changed, state)
     assert out.checks_passed
     nodes = out.profile.nodes
     x, v = np.asarray(nodes.position_m), np.asarray(nodes.speed_mps)
@@ -365,23 +375,18 @@ def test_a_timing_point_s_earliest_time_holds_by_the_node_speeds() -> None:
     assert earliest is not None and passing_s >= earliest - 1.0
 
 
-def test_a_late_train_too_fast_to_brake_for_a_restriction_gets_the_hardest_braking() -> None:
+def test_a_late_train_too_fast_to_brake_for_a_restriction_gets_the_hardest_braking(
+    journey: tuple[PlanRequest, PlanOutcome],
+) -> None:
     """The 150 km journey at km 64.3 and 273 km/h, 102 s late, a 60 km/h restriction 1.7 km
     ahead on low adhesion: no braking makes it, and the windows cannot be met either. The
     answer is the fastest run without them, braking as hard as allowed, over the restriction
     by what it cannot shed, and says both."""
-    request = _request("journey_150km.json")
-    planned = plan(request)
+    request, planned = journey
     state = _state(planned.response, 64_270.0)
     state = state.model_copy(update={"elapsed_s": state.elapsed_s + 102.0})
-    data = request.model_dump(mode="json")
-    data["rail_conditions"] = [
-        {"start_m": 64_300.0, "end_m": 72_400.0, "condition": "low_adhesion"}
-    ]
-    data["line"]["speed_restrictions"] = [
-        {"start_m": 66_000.0, "end_m": 68_800.0, "limit_kmh": 60.0}
-    ]
-    out = _replan_from(planned, PlanRequest.model_validate(data), state, inline=True)
+    changed = _changed(request, (64_300.0, 72_400.0, "low_adhesion"), (66_000.0, 68_800.0, 60.0))
+    out = _replan_from(planned, changed, state, inline=True)
     assert out.status.value == "delayed" and out.predicted_delay_s > 0
     assert any("cannot brake in time for the 60 km/h limit" in w for w in out.warnings)
     failed = [c.name for c in out.checks if c.enforced and not c.passed]
@@ -434,6 +439,12 @@ def test_the_standing_plan_survives_the_store_unchanged(
 @pytest.fixture(scope="module")
 def journey() -> tuple[PlanRequest, PlanOutcome]:
     request = _request("journey_150km.json")
+    return request, plan(request)
+
+
+@pytest.fixture(scope="module")
+def regional() -> tuple[PlanRequest, PlanOutcome]:
+    request = _request("journey_regional_60km.json")
     return request, plan(request)
 
 
