@@ -310,7 +310,7 @@ def _settle(ctx: PlanContext, data: ProgramData, sol: Solution) -> tuple[Program
             # A plan that exceeds its envelope at a node speed is no plan.
             trial = _floored(trial)
             sol, data = ctx.run(trial), trial
-        elif "node_tangent_mps" in update or not bind:
+        elif "node_tangent_mps" in update or "window_tangent_mps" in update or not bind:
             break
         else:
             bind = False  # the node cuts may still bring u to √b: try them first
