@@ -69,13 +69,18 @@ WINDOW_TANGENT_FLOOR_MPS = 0.5
 """Least speed at which the earliest-time rows place their tangent (a stop's node is at rest)."""
 
 
+def earliest_times(data: ProgramData) -> list[tuple[int, float]]:
+    """(node, earliest time in s from the start) of every stop and timing point that has one."""
+    out = [(h.node, h.earliest_arrival_s) for h in data.halts]
+    out += [(w.node, w.earliest_s) for w in data.windows]
+    return [(node, at_s) for node, at_s in out if at_s is not None]
+
+
 def early_s(data: ProgramData, sol: Solution) -> float:
     """How much earlier (s) than its earliest time the plan reaches a timing point or a stop by
     its node speeds (−inf without earliest times)."""
     times = sol.node_time_s(data.mesh.segment_m, tuple(h.node for h in data.halts))
-    early = [at - times[h.node] for h in data.halts if (at := h.earliest_arrival_s) is not None]
-    early += [at - times[w.node] for w in data.windows if (at := w.earliest_s) is not None]
-    return max(early, default=-np.inf)
+    return max((at_s - times[node] for node, at_s in earliest_times(data)), default=-np.inf)
 
 
 class RunningTime(Term):
@@ -154,8 +159,6 @@ class RunningTime(Term):
         dwell before: τ only bounds the time from below, so a window that wants time can take it
         from τ without the train being slower (u < √b). The time is convex in b, so its tangent
         at the window tangent speeds lies below it and the row is conservative."""
-        earliest = [(h.node, h.earliest_arrival_s) for h in data.halts]
-        earliest += [(w.node, w.earliest_s) for w in data.windows]
         assert data.window_tangent_mps is not None
         d = data.mesh.segment_m / L0
         s = np.maximum(data.window_tangent_mps, WINDOW_TANGENT_FLOOR_MPS) / V0
@@ -163,9 +166,7 @@ class RunningTime(Term):
         t0 = 2 * d / (sl + sr)
         gl, gr = -d / ((sl + sr) ** 2 * sl), -d / ((sl + sr) ** 2 * sr)
         tangent = bk.mul(gl, x.b[:-1]) + bk.mul(gr, x.b[1:]) + (t0 - gl * sl**2 - gr * sr**2)
-        for node, at_s in earliest:
-            if at_s is None:
-                continue
+        for node, at_s in earliest_times(data):
             time = bk.sum(tangent[:node])
             before = [k for k, h in enumerate(data.halts) if h.node < node]
             if before:
