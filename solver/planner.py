@@ -30,6 +30,7 @@ from solver.mesh import Mesh, build_mesh
 from solver.problem import AdhesionSetup, Boundary, Halt, Horizon, ProgramData, Window
 from solver.response import build_response, setup_windows
 from solver.runstate import RunStart, StandingPlan
+from solver.screening import loaded_segments, within_reach
 from solver.solution import Solution
 from solver.solve import DEFAULT_TIME_LIMIT_S, BackendChoice, Infeasible, build, solve
 from solver.surrogates import (
@@ -125,16 +126,23 @@ class PlanContext:
         """The same context with a clock of its own (a diagnosis after a failed plan)."""
         return replace(self, clock=Clock.starting(self.clock.time_limit_s))
 
-    def run(self, data: ProgramData, refine: bool = False) -> Solution:
+    def run(self, data: ProgramData, refine: bool = False) -> tuple[ProgramData, Solution]:
         """Build and solve one program on the request's backend, within the clock; `refine`:
-        with Clarabel's iterative refinement from the start."""
+        with Clarabel's iterative refinement from the start. A plan that crosses force-limit
+        rows set aside is solved again with the rows of the segments it crossed, and of their
+        reach, in the program (`solver.screening`): the program solved last and its plan."""
         o = self.options
-        built = build(data, BackendChoice(o.backend.value, o.cvxpy_solver))
-        sol = solve(built, time_limit_s=self.clock.left_s(), reuse=self.reuse, refine=refine)
-        self.clock.build_s += built.build_s
-        self.clock.solve_s += sol.solve_s
-        self.clock.solves += 1
-        return sol
+        while True:
+            built = build(data, BackendChoice(o.backend.value, o.cvxpy_solver))
+            sol = solve(built, time_limit_s=self.clock.left_s(), reuse=self.reuse, refine=refine)
+            self.clock.build_s += built.build_s
+            self.clock.solve_s += sol.solve_s
+            self.clock.solves += 1
+            if data.loaded is None or not len(sol.crossed):
+                return data, sol
+            crossed = np.zeros(data.mesh.n, bool)
+            crossed[sol.crossed] = True
+            data = replace(data, loaded=data.loaded | within_reach(data.mesh, crossed))
 
     def mesh(
         self,
@@ -209,12 +217,28 @@ class PlanContext:
         boundary: Boundary,
         setup: AdhesionSetup | None = None,
         node_speed_mps: np.ndarray | None = None,
+        reference: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> ProgramData:
-        """The program's data; node-envelope cuts at `node_speed_mps` where the option is on."""
+        """The program's data; node-envelope cuts at `node_speed_mps` where the option is on;
+        the force-limit rows where a `reference` (speed, rail force per segment) loads a limit
+        (a run to time), else everywhere."""
         node = node_speed_mps if self.options.node_envelope else None
         halts, windows = self.timetable(mesh)
+        loaded = None
+        # The fastest run pulls and brakes at its limits nearly everywhere: nothing to set aside
+        # that a reference run to time would place well.
+        if reference is not None and (boundary.running_time_s or boundary.horizon):
+            k = setup.safety_factor if setup is not None else None
+            loaded = loaded_segments(mesh, self.train, *reference, safety_factor=k)
         return ProgramData(
-            mesh, self.train, boundary, setup, node_tangent_mps=node, halts=halts, windows=windows
+            mesh,
+            self.train,
+            boundary,
+            setup,
+            node_tangent_mps=node,
+            halts=halts,
+            windows=windows,
+            loaded=loaded,
         )
 
     def setup(
@@ -302,14 +326,13 @@ def _settle(ctx: PlanContext, data: ProgramData, sol: Solution) -> tuple[Program
             break
         trial = replace(data, **update)  # type: ignore[arg-type]
         try:
-            sol, data = ctx.run(trial), trial
+            data, sol = ctx.run(trial)
             continue
         except Infeasible:
             pass
         if data.node_tangent_mps is None and "node_tangent_mps" in update:
             # A plan that exceeds its envelope at a node speed is no plan.
-            trial = _floored(trial)
-            sol, data = ctx.run(trial), trial
+            data, sol = ctx.run(_floored(trial))
         elif "node_tangent_mps" in update or "window_tangent_mps" in update or not bind:
             break
         else:
@@ -337,12 +360,11 @@ def _first_solve(ctx: PlanContext, data: ProgramData) -> tuple[ProgramData, Solu
     their points floored at a share of the limits, and `_settle` places them again at the
     plan's own speeds."""
     try:
-        return data, ctx.run(data)
+        return ctx.run(data)
     except Infeasible:
         if data.node_tangent_mps is None:
             raise
-    data = _floored(data)
-    return data, ctx.run(data)
+    return ctx.run(_floored(data))
 
 
 def _guide(
@@ -355,7 +377,7 @@ def _guide(
     fastest = replace(boundary, running_time_s=None)
     for attempt in (boundary, fastest, replace(fastest, soft_speed_limits=True)):
         try:
-            sol = ctx.run(ctx.program(coarse, attempt, node_speed_mps=None))
+            _, sol = ctx.run(ctx.program(coarse, attempt, node_speed_mps=None))
             break
         except Infeasible:
             if attempt.soft_speed_limits:
@@ -383,10 +405,15 @@ def _adhesion_solve(
         # A restriction that arrived since moves the speeds far from the standing plan's: a
         # coarse solve under the new limits places the tangents better than that plan would.
         speed, force, node_speed = _guide(ctx, mesh, boundary)
+        reference: tuple[np.ndarray, np.ndarray] | None = (speed, force)
     else:
         (speed, force), node_speed = standing.on(mesh), standing.at_nodes(mesh)
+        # A train late or off the plan's speed pulls and brakes where that plan did not.
+        on_clock = standing.on_clock(mesh.nodes_m[0], ctx.start_s, boundary.start_speed_mps)
+        reference = (speed, force) if on_clock else None
     soft = boundary.soft_speed_limits
-    data = ctx.program(mesh, boundary, ctx.setup(mesh, speed, force, soft=soft), node_speed)
+    setup = ctx.setup(mesh, speed, force, soft=soft)
+    data = ctx.program(mesh, boundary, setup, node_speed, reference=reference)
     try:
         return _settle(ctx, *_first_solve(ctx, data))
     except Infeasible:
@@ -398,8 +425,9 @@ def _adhesion_solve(
     setup = ctx.setup(
         mesh, fastest.rms_speed_mps, fastest.adhesion_force_n, motor_share(fastest), soft
     )
-    data = ctx.program(mesh, boundary, setup, fastest.speed_mps)
-    return _settle(ctx, data, ctx.run(data))
+    reference = (fastest.rms_speed_mps, fastest.adhesion_force_n)
+    data = ctx.program(mesh, boundary, setup, fastest.speed_mps, reference=reference)
+    return _settle(ctx, *ctx.run(data))
 
 
 def _solve(
@@ -409,8 +437,11 @@ def _solve(
     if not ctx.adhesion:
         # The guide's node speeds place the node cuts: one cheap coarse solve instead of a
         # fine solve without them.
-        node_speed = _guide(ctx, mesh, boundary)[2] if ctx.options.node_envelope else None
-        data = ctx.program(mesh, boundary, node_speed_mps=node_speed)
+        node_speed, reference = None, None
+        if ctx.options.node_envelope:
+            speed, force, node_speed = _guide(ctx, mesh, boundary)
+            reference = (speed, force)
+        data = ctx.program(mesh, boundary, None, node_speed, reference=reference)
         return _settle(ctx, *_first_solve(ctx, data))
     data, sol = _adhesion_solve(ctx, mesh, boundary, standing)
     if ctx.options.accuracy == Accuracy.refined:
@@ -431,7 +462,7 @@ def _refined(
         ctx.train,
         setup,
         sol,
-        solve=lambda trial: ctx.run(replace(data, adhesion=trial)),
+        solve=lambda trial: ctx.run(replace(data, adhesion=trial))[1],
         solves_left=lambda: ctx.clock.solves < REFINE_MAX_SOLVES,
         half_widths=halves,
     )
@@ -768,7 +799,7 @@ def plan(
         # Without iterative refinement the KKT solves are a little less exact: a failed check
         # may be theirs. The same program once more with it; kept if its checks pass.
         try:
-            again = ctx.run(data, refine=True)
+            data, again = ctx.run(data, refine=True)
         except (Infeasible, NumericalSolverError):
             again = None
         if again is not None and (retried := respond(again)).checks_passed:

@@ -101,6 +101,8 @@ class ProgramData:
     `node_tangent_mps` (per node): place the envelope-at-node-speed cuts there; None leaves
     them out. `window_tangent_mps` (per node): hold every earliest time at a timing point or a
     stop by the node speeds' own time, linearised there (§2.2); None holds it by τ alone.
+    `loaded` (per segment): the segments that carry the force-limit rows (`solver.screening`);
+    None: every segment.
     """
 
     mesh: Mesh
@@ -112,6 +114,7 @@ class ProgramData:
     window_tangent_mps: np.ndarray | None = None
     halts: tuple[Halt, ...] = ()
     windows: tuple[Window, ...] = ()
+    loaded: np.ndarray | None = None
 
     @property
     def fixed_speeds_mps(self) -> dict[int, float]:

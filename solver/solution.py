@@ -34,6 +34,8 @@ class Solution:
     a running-time row."""
     refined: bool = False
     """Solved with iterative refinement (no re-solve with it can do better)."""
+    crossed: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
+    """Segments whose force-limit rows, set aside, the plan crosses (`solver.screening`)."""
 
     @property
     def total_time_s(self) -> float:
@@ -83,6 +85,7 @@ def solution_from_values(
     compile_s: float,
     duals: dict[str, np.ndarray] | None = None,
     refined: bool = False,
+    crossed: np.ndarray | None = None,
 ) -> Solution:
     """A `Solution` in SI units from the scaled variable values (and the named rows'
     multipliers) of either backend."""
@@ -106,4 +109,5 @@ def solution_from_values(
         dwell_s=values["dwell"] * T0 if "dwell" in values else np.zeros(0),
         time_price_j_per_s=None if time_dual is None else float(time_dual[0]) * E0 / T0,
         refined=refined,
+        crossed=np.zeros(0, int) if crossed is None else crossed,
     )

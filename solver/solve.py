@@ -83,6 +83,7 @@ def solve(
             compile_s=raw.compile_s,
             duals=raw.duals,
             refined=raw.refined,
+            crossed=raw.crossed,
         )
     if raw.outcome is Outcome.infeasible:
         raise Infeasible(raw.status)

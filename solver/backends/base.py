@@ -8,6 +8,8 @@ from enum import Enum
 
 import numpy as np
 
+from solver.screening import CROSS_TOL
+
 
 class Outcome(Enum):
     """A solver status, mapped: only `plan` and `plan_inaccurate` yield a plan."""
@@ -36,6 +38,15 @@ class RawResult:
     duals: dict[str, np.ndarray] = field(default_factory=dict)
     refined: bool = False
     """Clarabel's answer came with iterative refinement of its KKT solves."""
+    crossed: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
+    """Segments whose rows set aside the plan crosses (sorted, unique)."""
+
+
+def crossed_segments(values: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+    """The segments of the rows set aside that a plan exceeds by more than `CROSS_TOL`, from
+    (row values, row segments) pairs."""
+    hit = [segment[value > CROSS_TOL] for value, segment in values]
+    return np.unique(np.concatenate(hit)) if hit else np.zeros(0, int)
 
 
 class TermLedger:
@@ -44,6 +55,8 @@ class TermLedger:
 
     def __init__(self) -> None:
         self.rows: Counter[str] = Counter()
+        self.aside: Counter[str] = Counter()
+        """Rows each term set aside (`solver.screening`)."""
         self._term = ""
 
     @property
@@ -57,3 +70,6 @@ class TermLedger:
 
     def count(self, m: int) -> None:
         self.rows[self._term] += m
+
+    def count_aside(self, m: int) -> None:
+        self.aside[self._term] += m

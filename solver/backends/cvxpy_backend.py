@@ -15,7 +15,7 @@ import numpy as np
 from cvxpy.constraints import SOC
 from cvxpy.reductions.solvers.defines import SOLVER_MAP_CONIC
 
-from solver.backends.base import Outcome, RawResult, TermLedger
+from solver.backends.base import Outcome, RawResult, TermLedger, crossed_segments
 from solver.errors import DataError
 from solver.terms.base import Handles
 
@@ -56,6 +56,7 @@ class CvxpyBackend(TermLedger):
         self.constraints: list[cp.Constraint] = []
         self._named: dict[str, cp.Constraint] = {}
         self._objective: Any = 0.0
+        self._aside: list[tuple[Any, np.ndarray]] = []
 
     def var(self, m: int, name: str) -> cp.Variable:
         return cp.Variable(m, name=name)
@@ -77,6 +78,10 @@ class CvxpyBackend(TermLedger):
         if dual is not None:
             self._named[dual] = self.constraints[-1]
         self.count(expr.size)
+
+    def set_aside(self, expr: Any, segment: np.ndarray) -> None:
+        self._aside.append((expr, segment))
+        self.count_aside(expr.size)
 
     def eq(self, expr: Any) -> None:
         self.constraints.append(expr == 0)
@@ -111,8 +116,11 @@ class CvxpyBackend(TermLedger):
         if problem.status == cp.USER_LIMIT:
             timed_out = elapsed >= 0.9 * time_limit_s
             outcome = Outcome.time_limit if timed_out else Outcome.iteration_limit
-        values, duals = {}, {}
+        values, duals, crossed = {}, {}, np.zeros(0, int)
         if outcome in (Outcome.plan, Outcome.plan_inaccurate):
+            crossed = crossed_segments(
+                [(np.asarray(e.value, float), seg) for e, seg in self._aside]
+            )
             values = {
                 k: np.asarray(h.value if hasattr(h, "value") else h, float)
                 for k, h in handles.items()
@@ -131,4 +139,5 @@ class CvxpyBackend(TermLedger):
             solve_s=float(stats.solve_time or 0.0) if stats else 0.0,
             compile_s=float(problem.compilation_time or 0.0),
             refined=True,
+            crossed=crossed,
         )

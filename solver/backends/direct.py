@@ -12,7 +12,7 @@ from dataclasses import replace
 import clarabel
 import numpy as np
 
-from solver.backends.base import Outcome, RawResult, TermLedger
+from solver.backends.base import Outcome, RawResult, TermLedger, crossed_segments
 from solver.conic import Affine, ConicProgram, SolverReuse, hstack
 from solver.terms.base import Handles
 
@@ -56,6 +56,7 @@ class DirectBackend(TermLedger):
         self.program = ConicProgram()
         super().__init__()
         self._objective = Affine.constant(0.0, 1)
+        self._aside: list[tuple[Affine, np.ndarray]] = []
 
     def var(self, m: int, name: str) -> Affine:
         return self.program.var(m)
@@ -75,6 +76,10 @@ class DirectBackend(TermLedger):
     def le(self, expr: Affine, dual: str | None = None) -> None:
         self.program.le(expr, dual)
         self.count(expr.m)
+
+    def set_aside(self, expr: Affine, segment: np.ndarray) -> None:
+        self._aside.append((expr, segment))
+        self.count_aside(expr.m)
 
     def eq(self, expr: Affine) -> None:
         self.program.eq(expr)
@@ -115,10 +120,11 @@ class DirectBackend(TermLedger):
                     result = again
             result = replace(result, solve_s=time.perf_counter() - started)
         outcome = CLARABEL_OUTCOMES.get(result.status, Outcome.failed)
-        values, duals = {}, {}
+        values, duals, crossed = {}, {}, np.zeros(0, int)
         if outcome in (Outcome.plan, Outcome.plan_inaccurate):
             values = {k: h.value(result.x) for k, h in handles.items()}
             duals = result.duals
+            crossed = crossed_segments([(e.value(result.x), seg) for e, seg in self._aside])
         return RawResult(
             outcome=outcome,
             status=result.status,
@@ -128,4 +134,5 @@ class DirectBackend(TermLedger):
             objective=result.objective,
             iterations=result.iterations,
             solve_s=result.solve_s,
+            crossed=crossed,
         )

@@ -48,6 +48,10 @@ class Backend(Protocol):
         """expr ≤ 0, every entry; `dual` names the rows whose multipliers are read back (≥ 0:
         the objective's decrease per unit the rows are relaxed)."""
 
+    def set_aside(self, expr: Expr, segment: np.ndarray) -> None:
+        """expr ≤ 0, every entry, left out of the program: after the solve the backend reports
+        the segments (`segment`, one per entry) whose rows the plan crosses."""
+
     def eq(self, expr: Expr) -> None:
         """expr = 0, every entry."""
 
@@ -56,6 +60,19 @@ class Backend(Protocol):
 
     def add_objective(self, expr: Expr) -> None:
         """Add a one-entry expression to the minimised objective."""
+
+
+def force_limit(bk: Backend, data: ProgramData, expr: Expr, segment: np.ndarray) -> None:
+    """expr ≤ 0, one row per entry on its `segment`: in the program on the segments that carry
+    the force-limit rows (`ProgramData.loaded`), set aside on the others."""
+    if data.loaded is None or data.loaded[segment].all():
+        bk.le(expr)
+        return
+    keep = data.loaded[segment]
+    if keep.any():
+        bk.le(expr[np.flatnonzero(keep)])
+    aside = np.flatnonzero(~keep)
+    bk.set_aside(expr[aside], segment[aside])
 
 
 def square_le(bk: Backend, x: Expr, y: Expr) -> None:

@@ -13,7 +13,7 @@ from solver.mesh import Mesh
 from solver.problem import ProgramData
 from solver.scales import F0, L0, V0
 from solver.solution import Solution
-from solver.terms.base import Backend, CheckContext, Expr, Handles, Term, check
+from solver.terms.base import Backend, CheckContext, Expr, Handles, Term, check, force_limit
 from solver.train import Envelope, TrainModel
 
 
@@ -95,7 +95,8 @@ class MechanicalBrake(Term):
 
     def rows(self, data: ProgramData, x: Handles, bk: Backend) -> None:
         bk.le(x.fmec)
-        bk.le(-x.fmec - data.train.spec.max_mechanical_brake_force_n / F0)
+        limit = -x.fmec - data.train.spec.max_mechanical_brake_force_n / F0
+        force_limit(bk, data, limit, np.arange(data.mesh.n))
 
     def checks(self, ctx: CheckContext) -> list[Check]:
         f_mb = ctx.data.train.spec.max_mechanical_brake_force_n
@@ -143,17 +144,18 @@ class MotorEnvelope(Term):
             for k0, c0, on in zip(env.slopes, env.intercepts, line_on, strict=True):
                 if on.any() and not (at_nodes and k0 != 0):
                     i = np.flatnonzero(on)
-                    bk.le(sign * fm[i] - (k0 * V0 / F0) * v[i] - c0 / F0)
+                    force_limit(bk, data, sign * fm[i] - (k0 * V0 / F0) * v[i] - c0 / F0, i)
             for a0, c0, on in zip(env.hyperbola_a, env.hyperbola_c, hyp_on, strict=True):
                 if at_nodes or not on.any():
                     continue
                 i = np.flatnonzero(on)
                 a_s = a0 / (F0 * V0)
                 if data.speed_tangent_mps is None:
-                    bk.le(sign * fm[i] - bk.mul(a_s / d[i], x.tau[i]) - c0 / F0)
+                    bound = bk.mul(a_s / d[i], x.tau[i])
                 else:
                     w = np.maximum(data.speed_tangent_mps[i], 1.0) / V0
-                    bk.le(sign * fm[i] - bk.mul(-a_s / w**2, v[i]) - 2 * a_s / w - c0 / F0)
+                    bound = bk.mul(-a_s / w**2, v[i]) + 2 * a_s / w
+                force_limit(bk, data, sign * fm[i] - bound - c0 / F0, i)
 
     def checks(self, ctx: CheckContext) -> list[Check]:
         return [
@@ -350,7 +352,7 @@ class NodeEnvelope(Term):
 
     def rows(self, data: ProgramData, x: Handles, bk: Backend) -> None:
         for cuts in _node_cuts(data):
-            bk.le(cuts.rows(x.fm, x.b, x.u, bk.mul))
+            force_limit(bk, data, cuts.rows(x.fm, x.b, x.u, bk.mul), cuts.segment)
 
     def checks(self, ctx: CheckContext) -> list[Check]:
         enforced = self.applies(ctx.data)

@@ -8,7 +8,7 @@ from schemas.plan import Check
 from solver.adhesion import adhesion_coefficient_max
 from solver.problem import AdhesionSetup, ProgramData
 from solver.scales import E0, F0, L0, V0
-from solver.terms.base import Backend, CheckContext, Handles, Term, check, square_le
+from solver.terms.base import Backend, CheckContext, Handles, Term, check, force_limit, square_le
 from solver.train import G
 
 
@@ -155,7 +155,8 @@ class AllAxleBraking(Term):
     def rows(self, data: ProgramData, x: Handles, bk: Backend) -> None:
         a = _setup(data)
         all_axles = a.safety_factor * data.train.mass_kg * G / F0 * a.gamma_peak
-        bk.le(-(x.rail + x.fmec) - bk.mul(all_axles, x.psi))
+        braking = -(x.rail + x.fmec) - bk.mul(all_axles, x.psi)
+        force_limit(bk, data, braking, np.arange(data.mesh.n))
 
     def checks(self, ctx: CheckContext) -> list[Check]:
         train, sol = ctx.data.train, ctx.sol
