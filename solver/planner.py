@@ -130,8 +130,10 @@ class PlanContext:
         """Build and solve one program on the request's backend, within the clock; `refine`:
         with Clarabel's iterative refinement from the start. A plan that crosses force-limit
         rows set aside is solved again with the rows of the segments it crossed, and of their
-        reach, in the program (`solver.screening`): the program solved last and its plan."""
+        reach, in the program (`solver.screening`); one that crosses others then, with every
+        row. The program solved last and its plan."""
         o = self.options
+        widened = False
         while True:
             built = build(data, BackendChoice(o.backend.value, o.cvxpy_solver))
             sol = solve(built, time_limit_s=self.clock.left_s(), reuse=self.reuse, refine=refine)
@@ -142,7 +144,8 @@ class PlanContext:
                 return data, sol
             crossed = np.zeros(data.mesh.n, bool)
             crossed[sol.crossed] = True
-            data = replace(data, loaded=data.loaded | within_reach(data.mesh, crossed))
+            loaded = None if widened else data.loaded | within_reach(data.mesh, crossed)
+            data, widened = replace(data, loaded=loaded), True
 
     def mesh(
         self,

@@ -7,8 +7,8 @@ reference plan (a guide, the standing plan) carries them on the segments where t
 a limit to `LOADED_SHARE`, its first `REACH_M`, and within `REACH_M` of those; it sets the
 others aside. A plan that
 crosses a row set aside is solved again with the rows of the segments it crossed on (and their
-reach), until it crosses none: the plan is then the optimum of the program with every row, whose
-other rows it meets.
+reach), and one that crosses again then with every row: a plan that crosses none is the optimum
+of the program with every row, whose other rows it meets.
 """
 
 from __future__ import annotations

@@ -4,6 +4,7 @@ of the program with every row, and one that crosses a row set aside is solved ag
 from __future__ import annotations
 
 from dataclasses import replace
+from typing import Any
 
 import numpy as np
 import pytest
@@ -13,7 +14,8 @@ from solver.adhesion import adhesion_coefficient_max
 from solver.mesh import Mesh, build_mesh
 from solver.planner import plan
 from solver.screening import REACH_M, loaded_segments, within_reach
-from solver.solve import build, solve
+from solver.solution import Solution
+from solver.solve import Built, build, solve
 from solver.train import G, TrainModel
 from tests.conftest import CRH380AL, make_request
 from tests.solver.test_backends import CVXPY, MIXED, Case, _program
@@ -111,15 +113,24 @@ def test_both_backends_report_the_rows_a_plan_crosses() -> None:
     assert overlap > 0.9
 
 
-@pytest.mark.parametrize("marks", ["every", "no"])
-def test_the_plan_does_not_depend_on_the_segments_the_reference_marks(
-    monkeypatch: pytest.MonkeyPatch, marks: str
-) -> None:
-    """A reference that marks every segment (no row set aside) or none (every row set aside,
-    crossed, and solved again with): the same plan as the planner's own screening, which costs
-    no solve more than the program with every row."""
-    request = make_request(rail_conditions=((2_000.0, 6_000.0, "wet"),), running_time_s=330.0)
-    usual = plan(request).response
+def _noting_kinds(monkeypatch: pytest.MonkeyPatch) -> list[str]:
+    """Every solve's force-limit rows from now on: all in the program, none or some."""
+    real = planner_module.solve
+    kinds: list[str] = []
+
+    def solve_noting(built: Built, **kwargs: Any) -> Solution:
+        loaded = built.data.loaded
+        kinds.append(
+            "all" if loaded is None or loaded.all() else "some" if loaded.any() else "none"
+        )
+        return real(built, **kwargs)
+
+    monkeypatch.setattr(planner_module, "solve", solve_noting)
+    return kinds
+
+
+def _marking(monkeypatch: pytest.MonkeyPatch, every: bool) -> None:
+    """The planner's reference marks every segment loaded, or none."""
     real = planner_module.loaded_segments
 
     def marked(
@@ -129,18 +140,49 @@ def test_the_plan_does_not_depend_on_the_segments_the_reference_marks(
         force_n: np.ndarray,
         safety_factor: float | None = None,
     ) -> np.ndarray:
-        loaded = real(mesh, train, speed_mps, force_n, safety_factor)
-        return np.full_like(loaded, marks == "every")
+        return np.full_like(real(mesh, train, speed_mps, force_n, safety_factor), every)
 
     monkeypatch.setattr(planner_module, "loaded_segments", marked)
-    other = plan(request).response
+
+
+WET_RUN = make_request(rail_conditions=((2_000.0, 6_000.0, "wet"),), running_time_s=330.0)
+
+
+@pytest.mark.parametrize("every", [True, False], ids=["every segment", "no segment"])
+def test_the_plan_does_not_depend_on_the_segments_the_reference_marks(
+    monkeypatch: pytest.MonkeyPatch, every: bool
+) -> None:
+    """A reference that marks every segment (no row set aside) or none (every row set aside,
+    crossed, and solved again with the crossed segments' rows): the same plan as the planner's
+    own screening, which costs no solve more than the program with every row."""
+    usual = plan(WET_RUN).response
+    _marking(monkeypatch, every)
+    kinds = _noting_kinds(monkeypatch)
+    other = plan(WET_RUN).response
     assert other.checks_passed and usual.checks_passed
     assert other.energy_kwh == pytest.approx(usual.energy_kwh, rel=1e-5)
     np.testing.assert_allclose(
         other.profile.nodes.speed_mps, usual.profile.nodes.speed_mps, atol=0.02
     )
     assert other.adhesion_accuracy is not None and usual.adhesion_accuracy is not None
-    if marks == "every":
+    if every:
         assert other.adhesion_accuracy.solves == usual.adhesion_accuracy.solves
+        assert set(kinds) == {"all"}
     else:
         assert other.adhesion_accuracy.solves > usual.adhesion_accuracy.solves
+        assert kinds == ["all", "none", "some"], "the guide, the plan, the plan widened"
+
+
+def test_a_plan_that_crosses_again_once_widened_is_solved_with_every_row(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Widening by the crossed segments alone (no reach): the widened plan crosses the rows of
+    their neighbours, and the third solve carries every row — the planner's own plan."""
+    usual = plan(WET_RUN).response
+    _marking(monkeypatch, every=False)
+    monkeypatch.setattr(planner_module, "within_reach", lambda mesh, marked: marked)
+    kinds = _noting_kinds(monkeypatch)
+    other = plan(WET_RUN).response
+    assert kinds == ["all", "none", "some", "all"]
+    assert other.checks_passed
+    assert other.energy_kwh == pytest.approx(usual.energy_kwh, rel=1e-5)
