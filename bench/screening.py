@@ -5,8 +5,8 @@ rail wet for 34.5 km from km 20.5 (graded and 40 km horizon) and of the 150 km j
 km 60. Each case is solved with the planner's screening and with every segment marked loaded
 (every row in the program), alternately, `--repeat` times: CPU time (min and median, ms), the
 solves, the rows in the last program and those set aside, and the energy difference. Then
-random re-plans (`replan_fuzz.py`'s cases, `--seed`, `--cases`), each both ways back to back: how
-often a plan crossed a row set aside (and was solved again), and the solver CPU of all solves.
+random re-plans (`replan_fuzz.py`'s cases, `--seed`, `--cases`) both ways: how often a plan
+crossed a row set aside (and was solved again), and the solver CPU of all their solves.
 
     python bench/screening.py --repeat 7 --seed 1 --cases 40
 """
@@ -125,23 +125,21 @@ def timed(calls: dict[str, Callable[[], Any]], repeat: int) -> None:
 
 
 def fuzzed(seed: int, count: int) -> None:
-    """The random re-plans, each solved both ways back to back."""
     import random
 
     plans = dry_plans()
-    rng = random.Random(seed)
-    totals = {full: Counter[str]() for full in (True, False)}
-    energy = {True: 0.0, False: 0.0}
-    outcomes: dict[bool, Counter[str]] = {True: Counter(), False: Counter()}
-    for _ in range(count):
-        name, _, request, state, options, inline = fuzz_case(rng, plans)
-        planned = plans[name][1]
-        standing = None
-        if not inline:
-            standing = StandingPlan.from_response(planned.response, planned.windows)
-        for full in (True, False):
-            SOLVES.clear()
-            with every_row(full):
+    for full in (True, False):
+        rng = random.Random(seed)
+        SOLVES.clear()
+        outcomes: Counter[str] = Counter()
+        energy = 0.0
+        with every_row(full):
+            for _ in range(count):
+                name, _, request, state, options, inline = fuzz_case(rng, plans)
+                planned = plans[name][1]
+                standing = None
+                if not inline:
+                    standing = StandingPlan.from_response(planned.response, planned.windows)
                 try:
                     response = replan(
                         request,
@@ -151,19 +149,17 @@ def fuzzed(seed: int, count: int) -> None:
                         options=ReplanOptions.model_validate(options),
                     ).response
                 except ProgramInfeasible:
-                    outcomes[full]["no plan"] += 1
-                else:
-                    failed = bool(unexplained_failures(response))
-                    outcomes[full]["checks failed" if failed else response.status.value] += 1
-                    energy[full] += response.energy_kwh
-            totals[full].update({k: v for k, v in SOLVES.items() if k not in ("rows", "aside")})
-    for full in (True, False):
-        t = totals[full]
+                    outcomes["no plan"] += 1
+                    continue
+                failed = bool(unexplained_failures(response))
+                outcomes["checks failed" if failed else response.status.value] += 1
+                energy += response.energy_kwh
+        label = "every row" if full else "screened"
         print(
-            f"fuzz seed {seed}, {count} re-plans, {'every row' if full else 'screened'}: "
-            f"{t['solves']} solves, {t['screened']} screened, {t['crossed']} crossed a row set "
-            f"aside, solver CPU {t['cpu_ms'] / 1e3:.2f} s, {energy[full]:.3f} kWh in all; "
-            f"{dict(sorted(outcomes[full].items()))}"
+            f"fuzz seed {seed}, {count} re-plans, {label}: {SOLVES['solves']} solves, "
+            f"{SOLVES['screened']} screened, {SOLVES['crossed']} crossed a row set aside, solver "
+            f"CPU {SOLVES['cpu_ms'] / 1e3:.2f} s, {energy:.3f} kWh in all; "
+            f"{dict(sorted(outcomes.items()))}"
         )
 
 

@@ -2,13 +2,13 @@
 
 The motor envelope at the mean and at the node speeds, the pneumatic limit and all-axle braking
 (docs/model.md §2.5–2.7, §3.3) bind only where the train pulls or brakes hard; elsewhere they
-are a fifth of the program's rows and about an eighth of Clarabel's time. A program placed at a
+are a quarter of the program's rows and about a sixth of Clarabel's time. A program placed at a
 reference plan (a guide, the standing plan) carries them on the segments where that plan loads
-its envelope to `LOADED_SHARE` or its grip to `GRIP_SHARE`, on its first `REACH_M`, and within
-`REACH_M` of those; it sets the others aside. A plan that crosses a row set aside is solved
-again with the rows of the segments it crossed on (and their reach), and one that crosses again
-then with every row: a plan that crosses none is the optimum of the program with every row,
-whose other rows it meets.
+a limit to `LOADED_SHARE`, its first `REACH_M`, and within `REACH_M` of those; it sets the
+others aside. A plan that
+crosses a row set aside is solved again with the rows of the segments it crossed on (and their
+reach), and one that crosses again then with every row: a plan that crosses none is the optimum
+of the program with every row, whose other rows it meets.
 """
 
 from __future__ import annotations
@@ -20,11 +20,8 @@ from solver.mesh import Mesh
 from solver.train import G, TrainModel
 
 LOADED_SHARE = 0.5
-"""A segment whose reference force reaches this share of its traction or regeneration envelope
-carries the force-limit rows."""
-GRIP_SHARE = 0.25
-"""Or this share of the powered axles' grip k μ_max W g (adhesion model): on low adhesion a plan
-moves its forces to the grip from a third of it, where the reference did not."""
+"""A segment whose reference force reaches this share of its traction or regeneration envelope,
+or of the powered axles' grip k μ_max W g, carries the force-limit rows."""
 REACH_M = 1_000.0
 """Segments within this distance (m) of a loaded one carry them too: the fine plan's changes of
 regime move by a guide segment or two from the reference's."""
@@ -47,7 +44,7 @@ def loaded_segments(
     if safety_factor is not None:
         mu = adhesion_coefficient_max(speed_mps, mesh.conditions)
         grip_n = safety_factor * mu * train.powered_mass_kg * G
-        loaded |= np.abs(force_n) >= GRIP_SHARE * grip_n
+        loaded |= np.abs(force_n) >= LOADED_SHARE * grip_n
     # The start: a re-plan's train leaves the reference there (its state, its new conditions).
     loaded |= mesh.nodes_m[1:] - mesh.nodes_m[0] <= REACH_M
     return within_reach(mesh, loaded)
