@@ -2,13 +2,12 @@
 
 The motor envelope at the mean and at the node speeds, the pneumatic limit and all-axle braking
 (docs/model.md §2.5–2.7, §3.3) bind only where the train pulls or brakes hard; elsewhere they
-are a quarter of the program's rows and about a sixth of Clarabel's time. A program placed at a
+are a fifth of the program's rows and about a tenth of Clarabel's time. A program placed at a
 reference plan (a guide, the standing plan) carries them on the segments where that plan loads
-a limit to `LOADED_SHARE`, its first `REACH_M`, and within `REACH_M` of those; it sets the
-others aside. A plan that
-crosses a row set aside is solved again with the rows of the segments it crossed on (and their
-reach), and one that crosses again then with every row: a plan that crosses none is the optimum
-of the program with every row, whose other rows it meets.
+a limit to `LOADED_SHARE`, on its first `REACH_M`, and within `REACH_M` of those; it sets the
+others aside. A plan that crosses a row set aside is solved again with the rows of the segments
+it crossed on (and their reach), and one that crosses again then with every row: a plan that
+crosses none is the optimum of the program with every row, whose other rows it meets.
 """
 
 from __future__ import annotations

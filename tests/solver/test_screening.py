@@ -60,6 +60,8 @@ def test_braking_at_the_grip_of_wet_rail_is_loaded_in_the_adhesion_model() -> No
     assert -force[50] < 0.5 * train.regen.limit(speed)[50], "far below regeneration"
     assert not loaded_segments(mesh, train, speed, force)[50]
     assert loaded_segments(mesh, train, speed, force, safety_factor=0.9)[50]
+    force[50] = -0.3 * grip_n[50]  # a gentle brake, far from the grip
+    assert not loaded_segments(mesh, train, speed, force, safety_factor=0.9)[50]
 
 
 def test_within_reach_of_nothing_is_nothing() -> None:
