@@ -17,7 +17,7 @@ from solver.feasibility import route_of
 from solver.grading import ACCELERATING_MPS2, AFTER_STOP_M, STOP_ZONE_MAX_M
 from solver.planner import GUIDE_SEGMENT_M, plan
 from solver.problem import Horizon
-from solver.runstate import RunStart, StandingPlan
+from solver.runstate import ON_CLOCK_S, RunStart, StandingPlan
 from solver.train import TrainModel
 
 END_ZONE_M = 8_000.0
@@ -26,8 +26,6 @@ PAST_CHANGE_M = 5_000.0
 """How far past the last changed rail a horizon reaches (m): room to settle to the reference."""
 FULL_POWER_SHARE = 0.9
 """A rail force, as a share of the traction envelope, that makes an acceleration full power."""
-ON_TIME_S = 5.0
-"""A train within this of the standing plan's time at its position (s) is on that plan's time."""
 
 
 def horizon_end_m(
@@ -106,13 +104,12 @@ def reference_plan(
     length_m = request.line.length_m
     if standing is not None and standing.time_price_j_per_s is not None:
         route = route_of(request, TrainModel.from_spec(request.train_spec))
-        on_time = abs(_at(standing.node_time_s, standing, start.position_m) - start.elapsed_s)
         arrival = float(standing.node_time_s[-1]) if len(standing.node_time_s) else np.nan
         if (
             standing.covers(length_m)
             and standing.limits_unchanged_under(route)
-            and on_time < ON_TIME_S
-            and abs(arrival - request.timetable.running_time_s) < ON_TIME_S
+            and standing.on_clock(start.position_m, start.elapsed_s)
+            and abs(arrival - request.timetable.running_time_s) < ON_CLOCK_S
         ):
             return standing
     options = request.options.model_copy(

@@ -230,7 +230,8 @@ class PlanContext:
         loaded = None
         # The fastest run pulls and brakes at its limits nearly everywhere: nothing to set aside
         # that a reference run to time would place well.
-        if reference is not None and (boundary.running_time_s or boundary.horizon):
+        to_time = boundary.running_time_s is not None or boundary.horizon is not None
+        if reference is not None and to_time:
             k = setup.safety_factor if setup is not None else None
             loaded = loaded_segments(mesh, self.train, *reference, safety_factor=k)
         return ProgramData(

@@ -13,10 +13,11 @@ from schemas.plan import PlanResponse
 from solver.mesh import Mesh
 from solver.route import Route
 
-ON_CLOCK_S = 10.0
+ON_CLOCK_S = 5.0
 ON_CLOCK_MPS = 2.0
-"""A train within this time (s) and speed (m/s) of the standing plan runs as it: that plan's
-forces say where the re-plan pulls and brakes (`solver.screening`)."""
+"""A train less than this time (s) off the standing plan at its position, and where asked within
+this speed (m/s) of it, runs as that plan: its time price (`solver.horizon`) and its forces
+(`solver.screening`) hold for the re-plan."""
 _CONDITIONS = {c.value: c for c in RailCondition}
 """Rail conditions by their stored values (a dict lookup: an Enum call per segment is slow)."""
 
@@ -139,15 +140,17 @@ class StandingPlan:
         node = np.minimum(np.r_[lim[0], lim], np.r_[lim, lim[-1]])
         return bool(np.all(np.abs(node - self.node_limit_mps) < 0.5))
 
-    def on_clock(self, position_m: float, time_s: float, speed_mps: float) -> bool:
-        """Whether a train at `position_m` at `time_s` (s from departure) and `speed_mps` runs
-        as this plan: within `ON_CLOCK_S` of its time and `ON_CLOCK_MPS` of its speed there (a
-        plan without node times: no)."""
+    def on_clock(self, position_m: float, time_s: float, speed_mps: float | None = None) -> bool:
+        """Whether a train at `position_m` at `time_s` (s from departure), and `speed_mps` if
+        given, runs as this plan: less than `ON_CLOCK_S` off its time there, within
+        `ON_CLOCK_MPS` of its speed (a plan without node times: no)."""
         if not len(self.node_time_s):
             return False
         time = float(np.interp(position_m, self.node_m, self.node_time_s))
+        if abs(time_s - time) >= ON_CLOCK_S:
+            return False
         speed = float(np.interp(position_m, self.node_m, self.node_speed_mps))
-        return abs(time_s - time) <= ON_CLOCK_S and abs(speed_mps - speed) <= ON_CLOCK_MPS
+        return speed_mps is None or abs(speed_mps - speed) <= ON_CLOCK_MPS
 
     def covers(self, end_m: float) -> bool:
         """Whether the plan reaches `end_m` (m): a horizon plan ends short of the line end."""

@@ -133,16 +133,9 @@ def _noting_kinds(monkeypatch: pytest.MonkeyPatch) -> list[str]:
 
 def _marking(monkeypatch: pytest.MonkeyPatch, every: bool) -> None:
     """The planner's reference marks every segment loaded, or none."""
-    real = planner_module.loaded_segments
 
-    def marked(
-        mesh: Mesh,
-        train: TrainModel,
-        speed_mps: np.ndarray,
-        force_n: np.ndarray,
-        safety_factor: float | None = None,
-    ) -> np.ndarray:
-        return np.full_like(real(mesh, train, speed_mps, force_n, safety_factor), every)
+    def marked(mesh: Mesh, *_: Any, **__: Any) -> np.ndarray:
+        return np.full(mesh.n, every)
 
     monkeypatch.setattr(planner_module, "loaded_segments", marked)
 
