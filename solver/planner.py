@@ -457,16 +457,24 @@ def _refined(
     ctx: PlanContext, mesh: Mesh, data: ProgramData, sol: Solution
 ) -> tuple[ProgramData, Solution]:
     """Refine the windows until the envelope matches the true law, starting from the learned
-    widths where every mode has them, and learn the widths it ends with."""
+    widths where every mode has them, and learn the widths it ends with. A trial whose plan
+    crossed force-limit rows set aside leaves them in the program for the trials after it."""
     setup = data.adhesion
     assert setup is not None
     halves = ctx.learned_halves(mesh, sol) if ctx.learned else None
+    solved = data
+
+    def solve_trial(trial: AdhesionSetup) -> Solution:
+        nonlocal solved
+        solved, trial_sol = ctx.run(replace(solved, adhesion=trial))
+        return trial_sol
+
     refined = refine(
         mesh,
         ctx.train,
         setup,
         sol,
-        solve=lambda trial: ctx.run(replace(data, adhesion=trial))[1],
+        solve=solve_trial,
         solves_left=lambda: ctx.clock.solves < REFINE_MAX_SOLVES,
         half_widths=halves,
     )
@@ -484,7 +492,7 @@ def _refined(
                 refined.half_gamma[m],
                 ctx.clock.solves,
             )
-    return replace(data, adhesion=refined.setup), refined.sol
+    return replace(solved, adhesion=refined.setup), refined.sol
 
 
 def _minimum_time_s(ctx: PlanContext, mesh: Mesh, boundary: Boundary) -> float:
