@@ -169,13 +169,13 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--cases", type=int, default=40)
     args = parser.parse_args()
-    solve_module_solve = planner_module.solve
+    planner_solve = planner_module.solve
     planner_module.solve = _counting(solve_module.solve)
     try:
         timed(cases(), args.repeat)
         fuzzed(args.seed, args.cases)
     finally:
-        planner_module.solve = solve_module_solve
+        planner_module.solve = planner_solve
 
 
 if __name__ == "__main__":

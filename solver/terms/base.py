@@ -65,10 +65,10 @@ class Backend(Protocol):
 def force_limit(bk: Backend, data: ProgramData, expr: Expr, segment: np.ndarray) -> None:
     """expr ≤ 0, one row per entry on its `segment`: in the program on the segments that carry
     the force-limit rows (`ProgramData.loaded`), set aside on the others."""
-    if data.loaded is None or data.loaded[segment].all():
+    keep = None if data.loaded is None else data.loaded[segment]
+    if keep is None or keep.all():
         bk.le(expr)
         return
-    keep = data.loaded[segment]
     if keep.any():
         bk.le(expr[np.flatnonzero(keep)])
     aside = np.flatnonzero(~keep)
