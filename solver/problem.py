@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
+from typing import Any
 
 import numpy as np
 
@@ -115,6 +117,12 @@ class ProgramData:
     halts: tuple[Halt, ...] = ()
     windows: tuple[Window, ...] = ()
     loaded: np.ndarray | None = None
+
+    @cached_property
+    def derived(self) -> dict[str, Any]:
+        """What a term derives from this data for its rows and reads again after the solve (its
+        settling test), kept so that it is derived once; a replaced copy starts empty."""
+        return {}
 
     @property
     def fixed_speeds_mps(self) -> dict[int, float]:

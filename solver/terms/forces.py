@@ -249,7 +249,15 @@ def _near_tangent(env: Envelope, data: ProgramData, v0: np.ndarray) -> tuple[np.
 
 
 def _node_cuts(data: ProgramData) -> list[NodeCuts]:
-    """The node-envelope rows, written once for expressions (rows) and numbers (settling)."""
+    """The node-envelope rows, written once for expressions (rows) and numbers (settling), and
+    placed once a program."""
+    cuts: list[NodeCuts] | None = data.derived.get("node_cuts")
+    if cuts is None:
+        cuts = data.derived["node_cuts"] = _placed_node_cuts(data)
+    return cuts
+
+
+def _placed_node_cuts(data: ProgramData) -> list[NodeCuts]:
     assert data.node_tangent_mps is not None
     v0 = np.maximum(data.node_tangent_mps, 1.0)
     v0[0] = max(data.boundary.start_speed_mps, 1.0)
