@@ -14,7 +14,9 @@ Timing: in-process wall time of `replan()` (a worker process per tree, rounds al
 trees), and HTTP latency against live services (`eetc serve`, one per tree, requests
 interleaved so that load hits all alike): p50/p95/p99 (ms). `--baseline DIR` is a checkout of
 another commit (`git worktree add /tmp/base REV`), timed with uniform re-plans only (a tree
-without the mesh options meshes uniformly). Also: `/plan` on the 100 km wet example in-process.
+without the mesh options meshes uniformly). Also: `/plan` on the 100 km wet example in-process,
+and Clarabel's own time in each re-plan (`timings_ms.solve`: setup and iterations), whose
+uniform / graded ratio no trimming of the rest can take a whole re-plan past.
 
     python bench/replan_latency.py --baseline /tmp/base --rounds 3 --repeat 5 --requests 30
 """
@@ -100,7 +102,7 @@ def worker(repeat: int, modes: list[str]) -> None:
     from solver.runstate import StandingPlan
 
     with_options = "options" in __import__("schemas.replan").replan.ReplanRequest.model_fields
-    out: dict[str, Any] = {"times": {}, "responses": {}, "standing": {}}
+    out: dict[str, Any] = {"times": {}, "solves": {}, "responses": {}, "standing": {}}
     wet_plan = PlanRequest.model_validate_json((EXAMPLES / "line_100km_wet.json").read_text())
     plan(wet_plan)
     out["times"]["plan"] = []
@@ -134,12 +136,14 @@ def worker(repeat: int, modes: list[str]) -> None:
                 **kwargs,
             )
             response = call().response
-            times = []
+            times, solves = [], []
             for _ in range(repeat):
                 started = time.perf_counter()
-                call()
+                timings = call().response.timings_ms
                 times.append(1e3 * (time.perf_counter() - started))
+                solves.append(timings.solve)
             out["times"][f"{case}|{mode}"] = times
+            out["solves"][f"{case}|{mode}"] = solves
             out["responses"][f"{case}|{mode}"] = response.model_dump(
                 mode="json",
                 include={
@@ -329,6 +333,7 @@ def main() -> None:
         trees["baseline"] = (args.baseline.resolve(), ["uniform"])
     samples: dict[str, list[float]] = {}
     medians: dict[str, list[float]] = {}
+    solves: dict[str, list[float]] = {}
     last: dict[str, Any] = {}
     for _ in range(args.rounds):
         for tree, (path, modes) in trees.items():
@@ -337,6 +342,8 @@ def main() -> None:
                 samples.setdefault(f"{key}|{tree}", []).extend(values)
                 medians.setdefault(f"{key}|{tree}", []).append(statistics.median(values))
             if tree == "current":
+                for key, values in result["solves"].items():
+                    solves.setdefault(key, []).extend(values)
                 last = result
     print(f"In-process, {args.rounds} rounds × {args.repeat} runs (ms)")
     print(f"{'case | mode | tree':<34} {'min':>7} {'p50':>7} {'p95':>7} {'p99':>7}")
@@ -377,6 +384,18 @@ def main() -> None:
             f"/plan 100 km wet: baseline / current: {min(pairs):.2f}, "
             f"{statistics.median(pairs):.2f}"
         )
+    print(
+        "\nClarabel alone (setup + solve, p50 ms) and its share of the in-process p50; "
+        "uniform / graded of Clarabel alone bounds that of the whole re-plan"
+    )
+    for case in CASES:
+        cells = []
+        for mode in MODES:
+            solve = percentile(solves[f"{case}|{mode}"], 50)
+            whole = percentile(samples[f"{case}|{mode}|current"], 50)
+            cells.append(f"{mode} {solve:.1f} ({100 * solve / whole:.0f} %)")
+        bound = percentile(solves[f"{case}|uniform"], 50) / percentile(solves[f"{case}|graded"], 50)
+        print(f"{case}: {', '.join(cells)}; uniform / graded {bound:.2f}")
     refined_cold_vs_warm()
     http_part(args.baseline.resolve() if args.baseline else None, args.requests)
 
