@@ -8,6 +8,7 @@ implementation, `service.store_postgres.PostgresPlanStore` the one that replicas
 
 from __future__ import annotations
 
+import contextlib
 import os
 import sqlite3
 import threading
@@ -166,14 +167,87 @@ bounds are checked against them, not by reading the plans table (`bench/store_pu
 a full store of 5 000 plans p50 6.62 ms with a running sum over them, 0.28 ms with the totals)."""
 
 
+CHECKPOINT_BYTES = 4 * 1024**2
+"""Bytes written after which the checkpointer copies the WAL into the database file, about
+SQLite's own 1 000 pages. Off the writes: a write that checkpointed itself took 22–26 instead of
+2 ms, every 21st put of a 170 kB re-plan (`bench/store_put.py`)."""
+CHECKPOINT_PASSES = 20
+"""Passive checkpoints a copy makes at most, each of what the writes added during the last."""
+WAL_BOUND_BYTES = 16 * 1024**2
+"""WAL size past which a write checkpoints it whole and empties it: writes so close together that
+the WAL could not start over between the checkpointer's copies."""
+
+
+class _Checkpointer:
+    """Copies a store's WAL into its database file (passive checkpoints) from a thread and a
+    connection of its own once `CHECKPOINT_BYTES` were written: the writes do not wait for the
+    copy and its fsync. A commit is on disk in the WAL (synchronous=FULL) whether or not the copy
+    ran; a failed copy is left to the next. The next write after a whole copy starts the WAL
+    over, so that it keeps its size; past `WAL_BOUND_BYTES` the write empties it itself."""
+
+    def __init__(self, path: Path) -> None:
+        # mode=rw: a store file removed or replaced is not made anew here (the writes see it).
+        self._uri = f"{path.resolve().as_uri()}?mode=rw"
+        self._wal = path.with_name(path.name + "-wal")
+        self._lock = threading.Lock()
+        self._written = 0
+        self._thread: threading.Thread | None = None
+
+    def wrote(self, nbytes: int, conn: sqlite3.Connection) -> None:
+        """After a write of about `nbytes` on `conn` (under the store's lock): start a copy
+        past `CHECKPOINT_BYTES` if none runs, or empty a WAL past its bound."""
+        try:
+            full = self._wal.stat().st_size >= WAL_BOUND_BYTES
+        except OSError:
+            full = False
+        if full:
+            self.join()
+            with contextlib.suppress(sqlite3.Error):  # the write is committed; the next tries
+                conn.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+        with self._lock:
+            self._written = 0 if full else self._written + nbytes
+            if self._written < CHECKPOINT_BYTES or (self._thread and self._thread.is_alive()):
+                return
+            self._written = 0
+            self._thread = threading.Thread(
+                target=self._checkpoint, name="plan-store-checkpoint", daemon=True
+            )
+            self._thread.start()
+
+    def _checkpoint(self) -> None:
+        """Passive checkpoints until one finds nothing added since the one before (the writes
+        go on meanwhile), `CHECKPOINT_PASSES` at most."""
+        try:
+            conn = sqlite3.connect(self._uri, uri=True, isolation_level=None)
+            try:
+                last = -1
+                for _ in range(CHECKPOINT_PASSES):
+                    busy, frames, copied = conn.execute("PRAGMA wal_checkpoint(PASSIVE)").fetchone()
+                    if busy or (copied >= frames and frames == last):
+                        break
+                    last = frames
+            finally:
+                conn.close()
+        except sqlite3.Error:
+            pass  # the store's own operations report what is wrong with its file
+
+    def join(self) -> None:
+        """Until a running copy has ended."""
+        with self._lock:
+            thread = self._thread
+        if thread is not None:
+            thread.join()
+
+
 class SqlitePlanStore:
     """`PlanStore` in one SQLite file (WAL), at most `max_plans` plans and `max_bytes` bytes of
     them (`PlanRecord.size`): the oldest go first, the newest always stays; at most
     `max_batches` batches.
 
-    Thread-safe: one connection behind a lock, one transaction per write. The file is opened at
-    first use; a failed operation drops the connection and the next one opens the file anew, so
-    that a store an operator repaired serves again without a restart.
+    Thread-safe: one connection behind a lock, one transaction per write; the WAL is
+    checkpointed beside them (`_Checkpointer`). The file is opened at first use; a failed
+    operation drops the connection and the next one opens the file anew, so that a store an
+    operator repaired serves again without a restart.
     """
 
     kind = "sqlite"
@@ -196,6 +270,7 @@ class SqlitePlanStore:
         self._inode: int | None = None
         self._broken: str | None = None  # why the file is refused, once it was found corrupt
         self._memory = str(path) == MEMORY
+        self._checkpointer = None if self._memory else _Checkpointer(self.path)
 
     def _connect(self) -> sqlite3.Connection:
         conn = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None)
@@ -205,6 +280,7 @@ class SqlitePlanStore:
             # is lost, not even on power loss (NORMAL would keep the file but may drop the last
             # commits).
             conn.execute("PRAGMA synchronous=FULL")
+            conn.execute("PRAGMA wal_autocheckpoint=0")  # the checkpointer's (`_Checkpointer`)
             for statement in _SCHEMA:
                 conn.execute(statement)
             columns = {row[1] for row in conn.execute("PRAGMA table_info(plans)")}
@@ -252,8 +328,9 @@ class SqlitePlanStore:
             self._conn.close()
             self._conn = None
 
-    def _run(self, operation: Callable[[sqlite3.Connection], T]) -> T:
-        """`operation` on the connection, under the lock; a failure is a `StoreError`.
+    def _run(self, operation: Callable[[sqlite3.Connection], T], writes: int = 0) -> T:
+        """`operation` on the connection, under the lock (a write of about `writes` bytes,
+        counted for the checkpointer); a failure is a `StoreError`.
 
         A corrupt file stays refused until it is replaced or removed (a new one is made then);
         other failures (read-only, a directory gone, locked) are tried afresh every time.
@@ -269,7 +346,10 @@ class SqlitePlanStore:
                     self._conn = self._connect()
                 if not self._memory:
                     self._check_file()
-                return operation(self._conn)
+                result = operation(self._conn)
+                if writes and self._checkpointer is not None:
+                    self._checkpointer.wrote(writes, self._conn)
+                return result
             except (sqlite3.Error, OSError, StoreError) as exc:
                 self._drop()
                 detail = str(exc)
@@ -318,7 +398,7 @@ class SqlitePlanStore:
                     break
                 conn.execute("DELETE FROM plans WHERE seq = (SELECT min(seq) FROM plans)")
 
-        self._run(lambda conn: self._transaction(conn, lambda: write(conn)))
+        self._run(lambda conn: self._transaction(conn, lambda: write(conn)), record.size)
 
     def get(self, plan_id: str) -> PlanRecord | None:
         """The stored plan, or None."""
@@ -349,7 +429,7 @@ class SqlitePlanStore:
             (self.max_batches,),
         )
         batches = (f"DELETE FROM batches WHERE batch_id IN ({evicted})", (self.max_batches,))
-        self._run(lambda conn: self._write(conn, [upsert, results, batches]))
+        self._run(lambda conn: self._write(conn, [upsert, results, batches]), len(batch.state_json))
 
     def put_batch_result(self, batch_id: str, index: int, result_json: str) -> None:
         """Store the result of run `index` of a stored batch (replacing one stored before)."""
@@ -358,7 +438,7 @@ class SqlitePlanStore:
             "SELECT ?, ?, ? WHERE EXISTS (SELECT 1 FROM batches WHERE batch_id = ?)",
             (batch_id, index, result_json, batch_id),
         )
-        self._run(lambda conn: self._write(conn, [insert]))
+        self._run(lambda conn: self._write(conn, [insert]), len(result_json))
 
     def get_batch(self, batch_id: str) -> StoredBatch | None:
         """The batch and its results so far, or None."""
@@ -394,7 +474,9 @@ class SqlitePlanStore:
         self._run(check)
 
     def close(self) -> None:
-        """Close the database (checkpoints the WAL)."""
+        """Close the database (checkpoints the WAL), after a checkpoint under way."""
+        if self._checkpointer is not None:
+            self._checkpointer.join()
         with self._lock:
             if self._conn is not None:
                 self._conn.close()

@@ -5,10 +5,12 @@ from __future__ import annotations
 import dataclasses
 import sqlite3
 import threading
+import time
 from pathlib import Path
 
 import pytest
 
+from service import store as store_module
 from service.store import PlanRecord, PlanStore, SqlitePlanStore
 
 
@@ -134,3 +136,59 @@ def test_the_kept_totals_match_the_plans_through_replacements_and_evictions(path
     assert totals == kept
     assert kept[0] == 8  # the byte bound binds before the count bound
     assert newest == [f"plan-{k % 25}" for k in range(32, 40)]
+
+
+def _large(k: int) -> PlanRecord:
+    """A plan of about 16 kB: four WAL pages and more."""
+    return dataclasses.replace(_record(k), response_json="x" * 16_000)
+
+
+def _file_kb(path: Path) -> float:
+    return path.stat().st_size / 1024
+
+
+def test_writes_leave_the_wal_to_the_checkpointer(
+    path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Below the write bound a put only appends to the WAL (no copy into the database file and
+    its fsync on the request's path); the plans are read from it, and after a restart too."""
+    monkeypatch.setattr(store_module, "CHECKPOINT_BYTES", 10**12)  # no checkpointer
+    store = SqlitePlanStore(path)
+    for k in range(40):
+        store.put(_large(k))
+    wal = path.with_name(path.name + "-wal")
+    assert _file_kb(wal) > 40 * 16
+    assert _file_kb(path) < 100  # the schema's pages, none of the 640 kB of plans
+    assert store.get("plan-39") == _large(39)
+    store.close()
+    assert SqlitePlanStore(path).count() == 40
+
+
+def test_the_checkpointer_copies_the_wal_into_the_file(
+    path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(store_module, "CHECKPOINT_BYTES", 64 * 1024)
+    store = SqlitePlanStore(path)
+    for k in range(40):
+        store.put(_large(k))
+    deadline = time.monotonic() + 10
+    while _file_kb(path) < 40 * 16 * 0.9 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert _file_kb(path) >= 40 * 16 * 0.9
+    assert store.count() == 40
+
+
+def test_back_to_back_writes_keep_the_wal_bounded(
+    path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Writes so close that the WAL may not start over between the checkpointer's copies: past
+    `WAL_BOUND_BYTES` a write empties it, and it stays near that bound instead of holding every
+    plan (1.6 MB here)."""
+    monkeypatch.setattr(store_module, "CHECKPOINT_BYTES", 64 * 1024)
+    monkeypatch.setattr(store_module, "WAL_BOUND_BYTES", 256 * 1024)
+    store = SqlitePlanStore(path)
+    for k in range(100):
+        store.put(_large(k))
+    wal = path.with_name(path.name + "-wal")
+    assert _file_kb(wal) < 2 * 256
+    assert store.count() == 100
