@@ -167,10 +167,12 @@ bounds are checked against them, not by reading the plans table (`bench/store_pu
 a full store of 5 000 plans p50 6.62 ms with a running sum over them, 0.28 ms with the totals)."""
 
 
-CHECKPOINT_BYTES = 4 * 1024**2
-"""Bytes written after which the checkpointer copies the WAL into the database file, about
-SQLite's own 1 000 pages. Off the writes: a write that checkpointed itself took 22–26 instead of
-2 ms, every 21st put of a 170 kB re-plan (`bench/store_put.py`)."""
+CHECKPOINT_BYTES = 1024**2
+"""Bytes written after which the checkpointer copies the WAL into the database file. Off the
+writes: with SQLite's own checkpoint (1 000 pages) a write that copied them took 22–26 instead
+of 2 ms, every 21st put of a 170 kB re-plan; and a copy of 1 MB is synced quickly enough that
+the writes beside it seldom wait behind it on the disk (4 MB copies held them up at 10 ms
+between puts: p99 23 against 3–4 ms, `bench/store_put.py`)."""
 CHECKPOINT_PASSES = 20
 """Passive checkpoints a copy makes at most, each of what the writes added during the last."""
 WAL_BOUND_BYTES = 16 * 1024**2
