@@ -172,7 +172,7 @@ CHECKPOINT_BYTES = 1024**2
 writes: with SQLite's own checkpoint (1 000 pages) a write that copied them took 22–26 instead
 of 2 ms, every 21st put of a 170 kB re-plan; and a copy of 1 MB is synced quickly enough that
 the writes beside it seldom wait behind it on the disk (4 MB copies held them up at 10 ms
-between puts: p99 23 against 3–4 ms, `bench/store_put.py`)."""
+between puts: p99 14–23 against 3–6 ms, `bench/store_put.py`)."""
 CHECKPOINT_PASSES = 20
 """Passive checkpoints a copy makes at most, each of what the writes added during the last."""
 WAL_BOUND_BYTES = 16 * 1024**2
