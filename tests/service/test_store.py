@@ -151,17 +151,19 @@ def test_writes_leave_the_wal_to_the_checkpointer(
     path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """Below the write bound a put only appends to the WAL (no copy into the database file and
-    its fsync on the request's path); the plans are read from it, and after a restart too."""
+    its fsync on the request's path, where SQLite's own checkpoint would copy after 1 000 pages);
+    the plans are read from it, and after a restart too."""
     monkeypatch.setattr(store_module, "CHECKPOINT_BYTES", 10**12)  # no checkpointer
     store = SqlitePlanStore(path)
-    for k in range(40):
-        store.put(_large(k))
+    plans = [dataclasses.replace(_record(k), response_json="x" * 64_000) for k in range(80)]
+    for record in plans:
+        store.put(record)
     wal = path.with_name(path.name + "-wal")
-    assert _file_kb(wal) > 40 * 16
-    assert _file_kb(path) < 100  # the schema's pages, none of the 640 kB of plans
-    assert store.get("plan-39") == _large(39)
+    assert _file_kb(wal) > 80 * 64  # 5 MB: past SQLite's 1 000 pages of 4 kB
+    assert _file_kb(path) < 100  # the schema's pages, none of the plans
+    assert store.get("plan-79") == plans[79]
     store.close()
-    assert SqlitePlanStore(path).count() == 40
+    assert SqlitePlanStore(path).count() == 80
 
 
 def test_the_checkpointer_copies_the_wal_into_the_file(
