@@ -3,7 +3,9 @@
 The plan's segment regimes are grouped into lines; a traction line that holds its speed is a
 cruise; a line shorter than the minimum duration merges into the neighbour nearest in caution
 among those at least as cautious (traction < cruise < coast < brake), and into the longer one only
-when both are less cautious (a short coast between two traction lines); a short brake is
+when both are less cautious (a short coast between two traction lines) — but for a short hold or
+coast at a speed peak between two traction lines, which is lengthened into the line after it:
+merged, one traction line would pull only to the lower speed after the peak. A short brake is
 lengthened backwards (braking earlier and gentler) instead of being dropped, so no brake the plan
 asks for is ever hidden. Only the braking to a standstill may stay shorter.
 
@@ -141,6 +143,15 @@ def merge_lines(
                 lines.remove(nxt)
         elif prev is None and nxt is None:
             alone.add(line.first)
+        elif _between_pulls_at_a_peak(prev, nxt, kmh):
+            assert nxt is not None
+            # Into either, one traction line would pull only to the lower speed after the peak
+            # (its target is its end speed): hold or coast at the peak for longer instead.
+            while duration(line) < min_duration_s and nxt.first <= nxt.last:
+                line.last += 1
+                nxt.first += 1
+            if nxt.first > nxt.last:
+                lines.remove(nxt)
         else:
             neighbours = [n for n in (prev, nxt) if n is not None]
             cautious = [n for n in neighbours if CAUTION[n.regime] >= CAUTION[line.regime]]
@@ -151,6 +162,17 @@ def merge_lines(
             into.first, into.last = min(into.first, line.first), max(into.last, line.last)
             lines.remove(line)
         lines = _coalesce(lines, breaks)
+
+
+def _between_pulls_at_a_peak(prev: _Line | None, nxt: _Line | None, kmh: np.ndarray) -> bool:
+    """Whether a line lies between two traction lines, the first ending faster than the second
+    (km/h, per node, beyond the hold band)."""
+    return (
+        prev is not None
+        and nxt is not None
+        and prev.regime is nxt.regime is Regime.traction
+        and kmh[prev.last + 1] > kmh[nxt.last + 1] + HOLD_BAND_KMH
+    )
 
 
 @dataclass(frozen=True)

@@ -10,7 +10,13 @@ import pytest
 
 from schemas.plan import AdviceOptions, AdviceReason, PlanRequest, PlanResponse, Regime
 from service.examples import EXAMPLES_DIR
-from solver.advice import HOLD_BAND_KMH, STANDSTILL_MPS, advice_run_of, advice_segments
+from solver.advice import (
+    HOLD_BAND_KMH,
+    STANDSTILL_MPS,
+    advice_run_of,
+    advice_segments,
+    merge_lines,
+)
 from solver.planner import plan
 from solver.simulate import simulate
 from solver.view import route_view
@@ -113,6 +119,22 @@ def test_fewer_lines_than_the_plan_has_regime_changes() -> None:
     assert len(longer.advice) < len(merged.advice)
     for k, duration in enumerate(_durations(longer)):
         assert duration >= 30.0 - 0.05 or _to_rest(longer, k)
+
+
+def test_a_short_hold_at_a_speed_peak_is_lengthened_not_merged_into_the_pulls() -> None:
+    """Pull from 100 to 150 km/h, hold 150 for 100 m (2.4 s), pull lightly while slowing to
+    120 km/h: merged into either pull, one traction line would pull only to 120 km/h."""
+    kmh = np.r_[np.linspace(100, 150, 11), 150.0, np.linspace(150, 120, 11)[1:]]
+    v = kmh / 3.6
+    regimes = [Regime.traction] * 10 + [Regime.cruise] + [Regime.traction] * 10
+    seg_s = 100.0 / ((v[:-1] + v[1:]) / 2)
+    end_s = np.cumsum(seg_s)
+    lines = merge_lines(regimes, end_s - seg_s, end_s, v, 10.0, set())
+    assert [ln.regime for ln in lines] == [Regime.traction, Regime.cruise, Regime.traction]
+    hold = lines[1]
+    assert hold.first == 10
+    assert end_s[hold.last] - (end_s - seg_s)[hold.first] >= 10.0
+    assert 3.6 * v[lines[0].last + 1] == pytest.approx(150.0)  # the first pull reaches the peak
 
 
 def test_following_the_merged_advice_keeps_every_limit(example) -> None:
