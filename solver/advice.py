@@ -22,7 +22,7 @@ import numpy as np
 from schemas.line import RailCondition
 from schemas.plan import Advice, AdviceReason, PlanRequest, PlanResponse, Profile, Regime
 from solver.route import Route
-from solver.train import TrainModel
+from solver.train import Envelope, TrainModel
 
 CAUTION = {Regime.traction: 0, Regime.cruise: 1, Regime.coast: 2, Regime.brake: 3}
 """How cautious a regime is: a merged stretch never becomes less cautious than it was."""
@@ -313,7 +313,9 @@ def advice_run(plan: PlanResponse, route: Route, train: TrainModel) -> PlanRespo
     speed the train has: a brake line follows the plan's braking, and brakes at a constant rate
     over the stretches the plan did not brake (down to the plan's speed after them);
     a coast line coasts (no force); a cruise line holds its entry speed (within the limits); a
-    traction line accelerates at the traction envelope up to its target and holds it there.
+    traction line accelerates at the traction envelope up to its target and holds it there. The
+    motor pulls and brakes within the grip the plan allows on each segment (k μ_max W g), the
+    pneumatic brake taking the rest of a braking, as the plan's own split does on slippery rail.
     """
     seg, nodes = plan.profile.segments, plan.profile.nodes
     x = np.asarray(nodes.position_m)
@@ -326,6 +328,7 @@ def advice_run(plan: PlanResponse, route: Route, train: TrainModel) -> PlanRespo
     lim = np.asarray(nodes.speed_limit_mps)
     f_m = np.asarray(seg.motor_force_n, float).copy()
     f_b = np.asarray(seg.mechanical_brake_force_n, float).copy()
+    grip = np.asarray(seg.adhesion_limit_n, float)
     v = v_plan.copy()
     m_eff = train.effective_mass_kg
     spec = train.spec
@@ -336,9 +339,13 @@ def advice_run(plan: PlanResponse, route: Route, train: TrainModel) -> PlanRespo
     def resistance(i: int, speed: float) -> float:
         return float(davis(speed, drag[i] * speed * speed)) + float(grav[i])
 
+    def motor_limit(envelope: Envelope, i: int) -> float:
+        """The motor's reach at the advised speed on segment i: its envelope, within the grip
+        the plan allows there (N)."""
+        return 0.0 if motor_off[i] else min(float(envelope.limit(v[i])[0]), grip[i])
+
     def set_force(i: int, total_n: float) -> None:
-        top = 0.0 if motor_off[i] else float(train.traction.limit(v[i])[0])
-        regen = 0.0 if motor_off[i] else float(train.regen.limit(v[i])[0])
+        top, regen = motor_limit(train.traction, i), motor_limit(train.regen, i)
         if total_n >= 0:
             f_m[i], f_b[i] = min(total_n, top), 0.0
         else:
@@ -377,7 +384,7 @@ def advice_run(plan: PlanResponse, route: Route, train: TrainModel) -> PlanRespo
                 elif r is Regime.cruise:
                     nxt = min(target, lim[i + 1])
                 else:
-                    push = 0.0 if motor_off[i] else float(train.traction.limit(v[i])[0])
+                    push = motor_limit(train.traction, i)
                     accel = (push - resistance(i, v[i])) / m_eff
                     nxt = np.sqrt(max(v[i] ** 2 + 2 * d[i] * accel, 0.0))
                     nxt = min(nxt, max(target, v[i]), lim[i + 1])

@@ -4,6 +4,7 @@ following them in closed loop keeps every limit with (the 100 km wet example and
 from __future__ import annotations
 
 import itertools
+import json
 
 import numpy as np
 import pytest
@@ -138,7 +139,23 @@ def test_a_short_hold_at_a_speed_peak_is_lengthened_not_merged_into_the_pulls() 
 
 
 def test_following_the_merged_advice_keeps_every_limit(example) -> None:
-    request, response = example
+    _assert_advice_keeps_limits_and_time(*example)
+
+
+def test_following_the_advice_on_low_adhesion_brakes_within_the_grip() -> None:
+    """The regional journey in 2 173 s with low adhesion from km 12.3 to 50.6 and 20 s lines:
+    before the 90 km/h limit at km 26.2 the plan brakes at 128 kN, 74 of them regenerated and
+    the rest pneumatic; a driver regenerating all that the motor could (110 kN) would ask the
+    powered axles for more than the rail gives, and overran the limit by 1.8 km/h."""
+    data = json.loads((EXAMPLES_DIR / "journey_regional_60km.json").read_text())
+    data["timetable"]["running_time_s"] = 2173.2
+    data["rail_conditions"] = [{"start_m": 12_250, "end_m": 50_570, "condition": "low_adhesion"}]
+    data["advice_options"] = {"min_duration_s": 20.0}
+    request = PlanRequest.model_validate(data)
+    _assert_advice_keeps_limits_and_time(request, plan(request).response)
+
+
+def _assert_advice_keeps_limits_and_time(request: PlanRequest, response: PlanResponse) -> None:
     advised = advice_run_of(request, response)
     changed = np.abs(
         np.asarray(advised.profile.nodes.speed_mps) - np.asarray(response.profile.nodes.speed_mps)
