@@ -3,11 +3,13 @@
 The plan's segment regimes are grouped into lines; a traction line that holds its speed is a
 cruise; a line shorter than the minimum duration merges into the neighbour nearest in caution
 among those at least as cautious (traction < cruise < coast < brake), and into the longer one only
-when both are less cautious (a short coast between two traction lines) — but for a short hold or
-coast at a speed peak between two traction lines, which is lengthened into the line after it:
-merged, one traction line would pull only to the lower speed after the peak. A short brake is
-lengthened backwards (braking earlier and gentler) instead of being dropped, so no brake the plan
-asks for is ever hidden. Only the braking to a standstill may stay shorter.
+when both are less cautious (a short coast between two traction lines). Three kinds of short line
+are lengthened instead: a brake, backwards (braking earlier and gentler), so no brake the plan
+asks for is ever hidden; a pull that gains speed after a coast or a hold, backwards too (pulling
+earlier, up to its target), since merged away the train would run late by it; and a hold or
+coast at a speed peak between two pulls, into the line after it, since merged into either pull,
+one traction line would pull only to the lower speed after the peak. Only the braking to a
+standstill may stay shorter.
 
 `advice_run` turns the advice back into a profile (speeds and forces) a driver following it
 would run, for the closed-loop simulation to check that the advice keeps every limit.
@@ -114,6 +116,22 @@ def merge_lines(
     def exempt(line: _Line) -> bool:
         return line.regime is Regime.brake and speed_mps[line.last + 1] < STANDSTILL_MPS
 
+    def take_from_before(line: _Line, prev: _Line) -> None:
+        """Lengthen `line` over the end of `prev` up to the minimum (`prev` gone if used up)."""
+        while duration(line) < min_duration_s and prev.last >= prev.first:
+            line.first -= 1
+            prev.last -= 1
+        if prev.last < prev.first:
+            lines.remove(prev)
+
+    def take_from_after(line: _Line, nxt: _Line) -> None:
+        """Lengthen `line` over the start of `nxt` up to the minimum (`nxt` gone if used up)."""
+        while duration(line) < min_duration_s and nxt.first <= nxt.last:
+            line.last += 1
+            nxt.first += 1
+        if nxt.first > nxt.last:
+            lines.remove(nxt)
+
     alone: set[int] = set()  # first segments of short lines with nothing to merge into
     while True:
         short = [
@@ -129,29 +147,26 @@ def merge_lines(
         nxt = lines[k + 1] if k + 1 < len(lines) and lines[k + 1].first not in breaks else None
         if line.regime is Regime.brake and prev is not None:
             # Brake earlier, and so more gently, over the end of the line before.
-            while duration(line) < min_duration_s and prev.last >= prev.first:
-                line.first -= 1
-                prev.last -= 1
-            if prev.last < prev.first:
-                lines.remove(prev)
+            take_from_before(line, prev)
         elif line.regime is Regime.brake and nxt is not None:
             # At the start of a leg: brake for longer.
-            while duration(line) < min_duration_s and nxt.first <= nxt.last:
-                line.last += 1
-                nxt.first += 1
-            if nxt.first > nxt.last:
-                lines.remove(nxt)
+            take_from_after(line, nxt)
         elif prev is None and nxt is None:
             alone.add(line.first)
+        elif (
+            line.regime is Regime.traction
+            and kmh[line.last + 1] - kmh[line.first] > HOLD_BAND_KMH
+            and prev is not None
+            and prev.regime in (Regime.coast, Regime.cruise)
+        ):
+            # Merged into a coast or a hold, the pull would be lost and the train run late by
+            # it: pull earlier instead, over the end of the line before (up to its target).
+            take_from_before(line, prev)
         elif _between_pulls_at_a_peak(prev, nxt, kmh):
             assert nxt is not None
             # Into either, one traction line would pull only to the lower speed after the peak
             # (its target is its end speed): hold or coast at the peak for longer instead.
-            while duration(line) < min_duration_s and nxt.first <= nxt.last:
-                line.last += 1
-                nxt.first += 1
-            if nxt.first > nxt.last:
-                lines.remove(nxt)
+            take_from_after(line, nxt)
         else:
             neighbours = [n for n in (prev, nxt) if n is not None]
             cautious = [n for n in neighbours if CAUTION[n.regime] >= CAUTION[line.regime]]

@@ -138,6 +138,22 @@ def test_a_short_hold_at_a_speed_peak_is_lengthened_not_merged_into_the_pulls() 
     assert 3.6 * v[lines[0].last + 1] == pytest.approx(150.0)  # the first pull reaches the peak
 
 
+def test_a_short_pull_between_coasts_pulls_earlier_not_merged_away() -> None:
+    """Coast at 80 km/h, pull to 112 km/h in 300 m (11 s), coast: merged into a coast, the pull
+    would be lost and the train run late; lengthened over the coast before, it keeps its
+    target and ends where the plan's pull ends."""
+    kmh = np.r_[np.full(10, 80.0), np.linspace(80, 112, 4), np.linspace(112, 105, 11)[1:]]
+    v = kmh / 3.6
+    regimes = [Regime.coast] * 9 + [Regime.traction] * 3 + [Regime.coast] * 11
+    seg_s = 100.0 / ((v[:-1] + v[1:]) / 2)
+    end_s = np.cumsum(seg_s)
+    lines = merge_lines(regimes, end_s - seg_s, end_s, v, 20.0, set())
+    assert [ln.regime for ln in lines] == [Regime.coast, Regime.traction, Regime.coast]
+    pull = lines[1]
+    assert pull.last == 11 and pull.first < 9
+    assert end_s[pull.last] - (end_s - seg_s)[pull.first] >= 20.0
+
+
 def test_following_the_merged_advice_keeps_every_limit(example) -> None:
     _assert_advice_keeps_limits_and_time(*example)
 
