@@ -7,9 +7,9 @@ when both are less cautious (a short coast between two traction lines). Three ki
 are lengthened instead: a brake, backwards (braking earlier and gentler), so no brake the plan
 asks for is ever hidden; a pull that gains speed after a coast or a hold, backwards too (pulling
 earlier, up to its target), since merged away the train would run late by it; and a hold or
-coast at a speed peak between two pulls, into the line after it, since merged into either pull,
-one traction line would pull only to the lower speed after the peak. Only the braking to a
-standstill may stay shorter.
+coast at a speed peak between two pulls, into the pull after it (or before it, where the pull
+after would be left too short), since merged into either pull, one traction line would pull only
+to the lower speed after the peak. Only the braking to a standstill may stay shorter.
 
 `advice_run` turns the advice back into a profile (speeds and forces) a driver following it
 would run, for the closed-loop simulation to check that the advice keeps every limit.
@@ -132,6 +132,14 @@ def merge_lines(
         if nxt.first > nxt.last:
             lines.remove(nxt)
 
+    def left_short(line: _Line, nxt: _Line) -> bool:
+        """Whether `take_from_after(line, nxt)` would leave a part of `nxt` shorter than the
+        minimum (to be merged away), rather than all of it or enough."""
+        last = line.last
+        while seg_end_s[last] - seg_start_s[line.first] < min_duration_s and last < nxt.last:
+            last += 1
+        return last < nxt.last and seg_end_s[nxt.last] - seg_start_s[last + 1] < min_duration_s
+
     alone: set[int] = set()  # first segments of short lines with nothing to merge into
     while True:
         short = [
@@ -163,10 +171,14 @@ def merge_lines(
             # it: pull earlier instead, over the end of the line before (up to its target).
             take_from_before(line, prev)
         elif _between_pulls_at_a_peak(prev, nxt, kmh):
-            assert nxt is not None
+            assert prev is not None and nxt is not None
             # Into either, one traction line would pull only to the lower speed after the peak
-            # (its target is its end speed): hold or coast at the peak for longer instead.
-            take_from_after(line, nxt)
+            # (its target is its end speed): hold or coast at the peak for longer instead, into
+            # the pull after it, or before it where the pull after would be left too short.
+            if left_short(line, nxt):
+                take_from_before(line, prev)
+            else:
+                take_from_after(line, nxt)
         else:
             neighbours = [n for n in (prev, nxt) if n is not None]
             cautious = [n for n in neighbours if CAUTION[n.regime] >= CAUTION[line.regime]]

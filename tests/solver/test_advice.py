@@ -138,6 +138,21 @@ def test_a_short_hold_at_a_speed_peak_is_lengthened_not_merged_into_the_pulls() 
     assert 3.6 * v[lines[0].last + 1] == pytest.approx(150.0)  # the first pull reaches the peak
 
 
+def test_a_short_hold_at_a_peak_before_a_short_pull_is_lengthened_backwards() -> None:
+    """As above, but the pull after the hold is 12 s: lengthened into it, the hold would leave
+    it 2.4 s, to be merged away; the hold takes the end of the pull before instead."""
+    kmh = np.r_[np.linspace(100, 150, 11), 150.0, np.linspace(150, 140, 6)[1:]]
+    v = kmh / 3.6
+    regimes = [Regime.traction] * 10 + [Regime.cruise] + [Regime.traction] * 5
+    seg_s = 100.0 / ((v[:-1] + v[1:]) / 2)
+    end_s = np.cumsum(seg_s)
+    lines = merge_lines(regimes, end_s - seg_s, end_s, v, 10.0, set())
+    assert [ln.regime for ln in lines] == [Regime.traction, Regime.cruise, Regime.traction]
+    hold, after = lines[1], lines[2]
+    assert hold.last == 10 and hold.first < 10
+    assert (after.first, after.last) == (11, 15)
+
+
 def test_a_short_pull_between_coasts_pulls_earlier_not_merged_away() -> None:
     """Coast at 80 km/h, pull to 112 km/h in 300 m (11 s), coast: merged into a coast, the pull
     would be lost and the train run late; lengthened over the coast before, it keeps its
