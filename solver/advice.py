@@ -98,11 +98,23 @@ def merge_lines(
     speed_mps: np.ndarray,
     min_duration_s: float,
     breaks: set[int],
+    braking: np.ndarray | None = None,
 ) -> list[_Line]:
     """Lines of one regime each, none shorter than `min_duration_s` but the braking to a
-    standstill; no line crosses a segment index in `breaks` (the segment after a stop)."""
+    standstill; no line crosses a segment index in `breaks` (the segment after a stop).
+    `braking` (per segment): where the plan brakes; a short cruise it holds by braking alone
+    (on a descent) merges as a brake would: a coast there would run over the limit held."""
     lines = _coalesce(_group(regimes), breaks)
     kmh = 3.6 * speed_mps
+
+    def caution(line: _Line) -> int:
+        held_by_braking = (
+            line.regime is Regime.cruise
+            and braking is not None
+            and bool(braking[line.first : line.last + 1].all())
+        )
+        return CAUTION[Regime.brake] if held_by_braking else CAUTION[line.regime]
+
     for line in lines:
         if line.regime is Regime.traction and abs(kmh[line.last + 1] - kmh[line.first]) < (
             HOLD_BAND_KMH
@@ -181,10 +193,10 @@ def merge_lines(
                 take_from_after(line, nxt)
         else:
             neighbours = [n for n in (prev, nxt) if n is not None]
-            cautious = [n for n in neighbours if CAUTION[n.regime] >= CAUTION[line.regime]]
+            cautious = [n for n in neighbours if CAUTION[n.regime] >= caution(line)]
             into = min(
                 cautious or neighbours,
-                key=lambda n: (CAUTION[n.regime] - CAUTION[line.regime], -duration(n)),
+                key=lambda n: (CAUTION[n.regime] - caution(line), -duration(n)),
             )
             into.first, into.last = min(into.first, line.first), max(into.last, line.last)
             lines.remove(line)
@@ -296,7 +308,8 @@ def build_advice(profile: Profile, ctx: AdviceContext, min_duration_s: float) ->
     v = np.asarray(nodes.speed_mps)
     breaks = {int(j) for j in np.flatnonzero(ctx.dwell_after_s[:-1] > 0) if j > 0}
     breaks |= {j for j in range(1, len(v) - 1) if v[j] < STANDSTILL_MPS}
-    lines = merge_lines(list(seg.regime), start_s, end_s, v, min_duration_s, breaks)
+    braking = (np.asarray(seg.motor_force_n) < 0) | (np.asarray(seg.mechanical_brake_force_n) < 0)
+    lines = merge_lines(list(seg.regime), start_s, end_s, v, min_duration_s, breaks, braking)
     cols = _Columns.of(profile)
     out = []
     for k, line in enumerate(lines):

@@ -153,6 +153,20 @@ def test_a_short_hold_at_a_peak_before_a_short_pull_is_lengthened_backwards() ->
     assert (after.first, after.last) == (11, 15)
 
 
+def test_a_short_hold_by_braking_merges_into_the_brake_not_the_coast() -> None:
+    """Coast down a descent from 130 to the 140 km/h limit, hold it one segment by braking,
+    brake for a lower limit: merged into the coast, the hold would leave the train coasting
+    over the limit; it merges into the brake."""
+    kmh = np.r_[np.linspace(130, 140, 11), 140.0, np.linspace(140, 100, 11)[1:]]
+    v = kmh / 3.6
+    regimes = [Regime.coast] * 10 + [Regime.cruise] + [Regime.brake] * 10
+    braking = np.r_[np.zeros(10, bool), np.ones(11, bool)]
+    seg_s = 100.0 / ((v[:-1] + v[1:]) / 2)
+    end_s = np.cumsum(seg_s)
+    lines = merge_lines(regimes, end_s - seg_s, end_s, v, 10.0, set(), braking)
+    assert [(ln.regime, ln.first) for ln in lines] == [(Regime.coast, 0), (Regime.brake, 10)]
+
+
 def test_a_short_pull_between_coasts_pulls_earlier_not_merged_away() -> None:
     """Coast at 80 km/h, pull to 112 km/h in 300 m (11 s), coast: merged into a coast, the pull
     would be lost and the train run late; lengthened over the coast before, it keeps its
