@@ -122,31 +122,37 @@ def test_fewer_lines_than_the_plan_has_regime_changes() -> None:
         assert duration >= 30.0 - 0.05 or _to_rest(longer, k)
 
 
+def _merged(
+    kmh: np.ndarray, regimes: list[Regime], min_duration_s: float, braking: np.ndarray | None = None
+) -> tuple[list, np.ndarray, np.ndarray]:
+    """`merge_lines` over 100 m segments at the node speeds `kmh`: the lines, and when each
+    segment starts and ends (s)."""
+    v = kmh / 3.6
+    seg_s = 100.0 / ((v[:-1] + v[1:]) / 2)
+    end_s = np.cumsum(seg_s)
+    start_s = end_s - seg_s
+    return merge_lines(regimes, start_s, end_s, v, min_duration_s, set(), braking), start_s, end_s
+
+
 def test_a_short_hold_at_a_speed_peak_is_lengthened_not_merged_into_the_pulls() -> None:
     """Pull from 100 to 150 km/h, hold 150 for 100 m (2.4 s), pull lightly while slowing to
     120 km/h: merged into either pull, one traction line would pull only to 120 km/h."""
     kmh = np.r_[np.linspace(100, 150, 11), 150.0, np.linspace(150, 120, 11)[1:]]
-    v = kmh / 3.6
     regimes = [Regime.traction] * 10 + [Regime.cruise] + [Regime.traction] * 10
-    seg_s = 100.0 / ((v[:-1] + v[1:]) / 2)
-    end_s = np.cumsum(seg_s)
-    lines = merge_lines(regimes, end_s - seg_s, end_s, v, 10.0, set())
+    lines, start_s, end_s = _merged(kmh, regimes, 10.0)
     assert [ln.regime for ln in lines] == [Regime.traction, Regime.cruise, Regime.traction]
     hold = lines[1]
     assert hold.first == 10
-    assert end_s[hold.last] - (end_s - seg_s)[hold.first] >= 10.0
-    assert 3.6 * v[lines[0].last + 1] == pytest.approx(150.0)  # the first pull reaches the peak
+    assert end_s[hold.last] - start_s[hold.first] >= 10.0
+    assert kmh[lines[0].last + 1] == pytest.approx(150.0)  # the first pull reaches the peak
 
 
 def test_a_short_hold_at_a_peak_before_a_short_pull_is_lengthened_backwards() -> None:
     """As above, but the pull after the hold is 12 s: lengthened into it, the hold would leave
     it 2.4 s, to be merged away; the hold takes the end of the pull before instead."""
     kmh = np.r_[np.linspace(100, 150, 11), 150.0, np.linspace(150, 140, 6)[1:]]
-    v = kmh / 3.6
     regimes = [Regime.traction] * 10 + [Regime.cruise] + [Regime.traction] * 5
-    seg_s = 100.0 / ((v[:-1] + v[1:]) / 2)
-    end_s = np.cumsum(seg_s)
-    lines = merge_lines(regimes, end_s - seg_s, end_s, v, 10.0, set())
+    lines, _, _ = _merged(kmh, regimes, 10.0)
     assert [ln.regime for ln in lines] == [Regime.traction, Regime.cruise, Regime.traction]
     hold, after = lines[1], lines[2]
     assert hold.last == 10 and hold.first < 10
@@ -158,12 +164,9 @@ def test_a_short_hold_by_braking_merges_into_the_brake_not_the_coast() -> None:
     brake for a lower limit: merged into the coast, the hold would leave the train coasting
     over the limit; it merges into the brake."""
     kmh = np.r_[np.linspace(130, 140, 11), 140.0, np.linspace(140, 100, 11)[1:]]
-    v = kmh / 3.6
     regimes = [Regime.coast] * 10 + [Regime.cruise] + [Regime.brake] * 10
     braking = np.r_[np.zeros(10, bool), np.ones(11, bool)]
-    seg_s = 100.0 / ((v[:-1] + v[1:]) / 2)
-    end_s = np.cumsum(seg_s)
-    lines = merge_lines(regimes, end_s - seg_s, end_s, v, 10.0, set(), braking)
+    lines, _, _ = _merged(kmh, regimes, 10.0, braking)
     assert [(ln.regime, ln.first) for ln in lines] == [(Regime.coast, 0), (Regime.brake, 10)]
 
 
@@ -172,15 +175,12 @@ def test_a_short_pull_between_coasts_pulls_earlier_not_merged_away() -> None:
     would be lost and the train run late; lengthened over the coast before, it keeps its
     target and ends where the plan's pull ends."""
     kmh = np.r_[np.full(10, 80.0), np.linspace(80, 112, 4), np.linspace(112, 105, 11)[1:]]
-    v = kmh / 3.6
     regimes = [Regime.coast] * 9 + [Regime.traction] * 3 + [Regime.coast] * 11
-    seg_s = 100.0 / ((v[:-1] + v[1:]) / 2)
-    end_s = np.cumsum(seg_s)
-    lines = merge_lines(regimes, end_s - seg_s, end_s, v, 20.0, set())
+    lines, start_s, end_s = _merged(kmh, regimes, 20.0)
     assert [ln.regime for ln in lines] == [Regime.coast, Regime.traction, Regime.coast]
     pull = lines[1]
     assert pull.last == 11 and pull.first < 9
-    assert end_s[pull.last] - (end_s - seg_s)[pull.first] >= 20.0
+    assert end_s[pull.last] - start_s[pull.first] >= 20.0
 
 
 def test_following_the_merged_advice_keeps_every_limit(example) -> None:
