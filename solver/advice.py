@@ -9,7 +9,8 @@ asks for is ever hidden; a pull that gains speed after a coast or a hold, backwa
 earlier, up to its target), since merged away the train would run late by it; and a hold or
 coast at a speed peak between two pulls, into the pull after it (or before it, where the pull
 after would be left too short), since merged into either pull, one traction line would pull only
-to the lower speed after the peak. Only the braking to a standstill may stay shorter.
+to the lower speed after the peak. A short cruise the plan holds by braking alone (on a descent)
+merges as a brake would. Only the braking to a standstill may stay shorter.
 
 `advice_run` turns the advice back into a profile (speeds and forces) a driver following it
 would run, for the closed-loop simulation to check that the advice keeps every limit.
