@@ -411,6 +411,10 @@ class AdhesionAccuracy(WireModel):
 
 
 class Timings(WireModel):
+    """Wall times (ms): `build` the programs' assembly and `solve` Clarabel's setup and iterations,
+    of the plan answered; `total` the whole plan or re-plan, from the request's start (a
+    re-plan's grading and any plan it tried first included) to its answer."""
+
     build: float
     solve: float
     total: float

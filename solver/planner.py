@@ -706,6 +706,7 @@ def plan(
     standing: StandingPlan | None = None,
     grading: Grading | None = None,
     horizon: Horizon | None = None,
+    started: float | None = None,
 ) -> PlanOutcome:
     """Plan the run (or the rest of it from `start`) energy-optimally within the running time.
 
@@ -717,12 +718,14 @@ def plan(
     `grading`: segment lengths by position (a graded re-plan mesh) instead of uniform ones.
     `horizon`: plan only to its end, at its end speed, pricing the time instead of holding a
     running time.
+    `started`: the `time.perf_counter()` the request began at (a re-plan's, before its grading
+    and any plan it tried first): the time limit and `timings_ms.total` run from it.
 
     Raises `ProgramInfeasible` (with the minimum running time where one exists),
     `NumericalSolverError`, `SolverTimeLimitError` or `DataError`; never returns an unchecked
     plan.
     """
-    started = time.perf_counter()
+    started = time.perf_counter() if started is None else started
     start = start or RunStart()
     ctx = PlanContext(
         request,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import time
 from typing import Any
 
 import numpy as np
@@ -56,9 +57,11 @@ def replan(
     `options.replan_mesh` graded (the default) meshes finely only where the speed turns
     (`solver.grading`); the response lists the coarse stretches. `options.horizon_m` plans only
     that far (`solver.horizon`), the time beyond priced at the reference plan's dual; a horizon
-    plan that fails its checks gives way to the rest planned whole.
+    plan that fails its checks gives way to the rest planned whole. `time_limit_s` covers all the
+    plans a re-plan tries, and `timings_ms.total` the whole re-plan.
     Raises `ProgramInfeasible` when no run from the state exists (a grade it cannot climb).
     """
+    started = time.perf_counter()
     options = options or ReplanOptions()
     fine_m = fine_segment_m(request, start_m=state.position_m)
     start = RunStart(
@@ -75,6 +78,7 @@ def replan(
         "allow_overspeed": True,
         "standing": standing,
         "grading": None,
+        "started": started,
     }
     if options.replan_mesh is ReplanMesh.graded:
         common["grading"] = graded(request, start.position_m, standing)

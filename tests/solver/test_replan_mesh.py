@@ -7,15 +7,17 @@ to km 55, as a DAS would when the rail turns wet ahead.
 from __future__ import annotations
 
 import json
+import time
 from typing import Any
 
 import numpy as np
 import pytest
 
+import solver.replan
 from schemas.plan import PlanRequest, PlanResponse
 from schemas.replan import ReplanOptions, RunState
 from service.examples import EXAMPLES_DIR
-from solver.errors import InfeasibleKind, ProgramInfeasible
+from solver.errors import InfeasibleKind, ProgramInfeasible, SolverTimeLimitError
 from solver.grading import (
     BEFORE_STOP_M,
     COARSEST_M,
@@ -215,6 +217,38 @@ def test_graded_replan_says_which_stretches_are_coarse(graded: PlanResponse) -> 
 
 def test_uniform_replan_has_no_coarse_stretch(uniform: PlanResponse) -> None:
     assert uniform.coarse_spans == []
+
+
+def test_the_time_limit_and_the_timings_cover_the_grading_before_the_plan(
+    standing: tuple[PlanRequest, PlanOutcome], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A re-plan's grading taking 0.3 s of a 0.2 s limit leaves its plan no time; with a 5 s
+    limit, the plan's `timings_ms.total` counts the 0.3 s."""
+    request, planned = standing
+    state = _state(planned.response, AT_M)
+    wet = _wet(request, state.position_m, WET_TO_M)
+    graded = solver.replan.graded
+
+    def slow(*args: Any) -> Any:
+        time.sleep(0.3)
+        return graded(*args)
+
+    monkeypatch.setattr(solver.replan, "graded", slow)
+    from_standing = StandingPlan.from_response(planned.response, planned.windows)
+
+    def again(limit_s: float) -> PlanResponse:
+        return replan(
+            wet,
+            state,
+            plan_id="re",
+            replanned_from="a",
+            time_limit_s=limit_s,
+            standing=from_standing,
+        ).response
+
+    with pytest.raises(SolverTimeLimitError):
+        again(0.2)
+    assert again(5.0).timings_ms.total >= 300.0
 
 
 def test_every_plan_carries_the_running_times_dual() -> None:
