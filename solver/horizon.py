@@ -98,9 +98,11 @@ def reference_plan(
     running_time_s: float,
     standing: StandingPlan | None,
     time_limit_s: float,
+    started: float | None = None,
 ) -> StandingPlan:
     """The plan whose time price and speeds a horizon takes: the standing one where the train is
-    on its time under its limits to the line end, else a coarse conventional plan of the rest."""
+    on its time under its limits to the line end, else a coarse conventional plan of the rest
+    (within the time limit from `started`, the re-plan's start)."""
     length_m = request.line.length_m
     if standing is not None and standing.time_price_j_per_s is not None:
         route = route_of(request, TrainModel.from_spec(request.train_spec))
@@ -125,6 +127,7 @@ def reference_plan(
         start=start,
         running_time_s=running_time_s,
         time_limit_s=time_limit_s,
+        started=started,
     )
     return StandingPlan.from_response(coarse.response)
 
@@ -140,8 +143,10 @@ def horizon_of(
     options: ReplanOptions,
     standing: StandingPlan | None,
     time_limit_s: float,
+    started: float | None = None,
 ) -> Horizon | None:
-    """The horizon of a re-plan, or None for no horizon.
+    """The horizon of a re-plan, or None for no horizon (its reference plan within the time
+    limit from `started`, the re-plan's start).
 
     Raises `ProgramInfeasible` when the coarse plan of the rest finds the time too short (the
     caller then plans the whole rest, which says how late the train will be)."""
@@ -150,7 +155,7 @@ def horizon_of(
     end_m = horizon_end_m(request, start.position_m, options.horizon_m, standing)
     if end_m is None:
         return None
-    ref = reference_plan(request, start, running_time_s, standing, time_limit_s)
+    ref = reference_plan(request, start, running_time_s, standing, time_limit_s, started)
     assert ref.time_price_j_per_s is not None  # a plan held to a running time has its dual
     train = TrainModel.from_spec(request.train_spec)
     end_m = _clear_of_stops(request, start.position_m, past_acceleration_m(ref, end_m, train))

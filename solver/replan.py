@@ -93,7 +93,9 @@ def replan(
 
     if remaining_s > 0 and options.horizon_m is not None:
         try:
-            horizon = horizon_of(request, start, remaining_s, options, standing, time_limit_s)
+            horizon = horizon_of(
+                request, start, remaining_s, options, standing, time_limit_s, started
+            )
             if horizon is not None:
                 ahead = plan(request, running_time_s=remaining_s, horizon=horizon, **common)
                 if ahead.response.checks_passed:
