@@ -5,9 +5,9 @@ wet or low-adhesion span, and a minimum advice line of 5, 10, 20 or 30 s; it pla
 the merged advice into the run of a driver who follows it (`solver.advice.advice_run_of`) and
 simulates that run and the plan itself (`solver.simulate`, true adhesion law). A case is
 off when the advised run arrives more than 5 s from the timetable, does not reach the end, or
-overruns a limit by more than the plan's own run does (plus 0.1 km/h): the bounds
-tests/solver/test_advice.py holds the examples to. It prints every case, marking those off,
-then their count.
+overruns a limit by more than both the plan's own run does plus 0.005 m/s and 0.1 km/h: the
+bounds tests/solver/test_advice.py holds the examples to. It prints every case, marking those
+off, then their count.
 
     python bench/advice_fuzz.py --seed 1 --cases 30
 """
