@@ -27,7 +27,15 @@ from solver.errors import (
 from solver.feasibility import check_journey, highest_end_speed_mps, route_of
 from solver.grading import Grading
 from solver.mesh import Mesh, build_mesh
-from solver.problem import AdhesionSetup, Boundary, Halt, Horizon, ProgramData, Window
+from solver.problem import (
+    AdhesionSetup,
+    Boundary,
+    Halt,
+    Horizon,
+    ProgramData,
+    Window,
+    speed_cap_mps,
+)
 from solver.response import build_response, setup_windows
 from solver.runstate import RunStart, StandingPlan
 from solver.screening import loaded_segments, within_reach
@@ -265,7 +273,7 @@ class PlanContext:
             guide_speed_mps=speed_mps,
             guide_force_n=force_n,
             share=share,
-            speed_cap_mps=np.full(mesh.n, self.train.max_speed_mps) if soft else None,
+            speed_cap_mps=speed_cap_mps(mesh, self.train, soft),
         )
 
     def learned_halves(self, mesh: Mesh, sol: Solution) -> tuple[np.ndarray, np.ndarray]:

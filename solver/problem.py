@@ -94,6 +94,12 @@ class Window:
     latest_s: float | None = None
 
 
+def speed_cap_mps(mesh: Mesh, train: TrainModel, soft_limits: bool) -> np.ndarray:
+    """The highest speed (m/s) a program lets each segment reach: its limit, or with soft limits
+    the train's top speed (what a train too fast to brake in time may still run)."""
+    return np.full(mesh.n, train.max_speed_mps) if soft_limits else mesh.speed_limit_mps
+
+
 @dataclass(frozen=True)
 class ProgramData:
     """Everything one SOCP is built from (SI units).
@@ -136,6 +142,11 @@ class ProgramData:
         """Nodes whose speed the program chooses, in order."""
         fixed = self.fixed_speeds_mps
         return np.array([j for j in range(self.mesh.n + 1) if j not in fixed], int)
+
+    @property
+    def speed_cap_mps(self) -> np.ndarray:
+        """`speed_cap_mps` of this program's mesh, train and limits."""
+        return speed_cap_mps(self.mesh, self.train, self.boundary.soft_speed_limits)
 
     @property
     def minimum_time(self) -> bool:

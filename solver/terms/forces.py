@@ -114,7 +114,7 @@ class MechanicalBrake(Term):
 
 def _branches(env: Envelope, data: ProgramData) -> tuple[np.ndarray, np.ndarray]:
     """Which envelope lines and hyperbolas can bind on each segment (masks)."""
-    return env.binding(data.mesh.speed_limit_mps)
+    return env.binding(data.speed_cap_mps)
 
 
 def _envelopes(data: ProgramData) -> tuple[tuple[Envelope, float], ...]:
@@ -239,7 +239,7 @@ planner places the cuts again at its own speeds."""
 def _near_tangent(env: Envelope, data: ProgramData, v0: np.ndarray) -> tuple[np.ndarray, ...]:
     """Per branch, per segment and side (left node, right node): whether the branch is the
     envelope near that node's tangent point."""
-    lim = data.mesh.speed_limit_mps
+    lim = data.speed_cap_mps
     out = []
     for node_v in (v0[:-1], v0[1:]):
         lo = np.minimum(np.maximum(node_v * (1 - CUT_WINDOW_SHARE) - CUT_WINDOW_MPS, 0.0), lim)

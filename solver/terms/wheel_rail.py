@@ -47,7 +47,7 @@ class AdhesionLaw(Term):
         if len(flat):
             bk.le(a.gamma_lower[flat] - gam[flat])
             bk.le(gam[flat] - a.gamma_upper[flat])
-        floor = np.minimum(a.psi_q0 + a.psi_q1 * mesh.speed_limit_mps**2, a.psi_q0)
+        floor = np.minimum(a.psi_q0 + a.psi_q1 * data.speed_cap_mps**2, a.psi_q0)
         low = np.flatnonzero(every | (a.psi_lower > floor + 1e-12))
         high = np.flatnonzero(every | (a.psi_upper < a.psi_q0 - 1e-12))
         if len(low):

@@ -3,18 +3,26 @@
 from __future__ import annotations
 
 import re
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from schemas.plan import PlanRequest
+from solver.mesh import build_mesh
 from solver.planner import plan
 from solver.problem import Boundary, ProgramData
 from solver.program import TERMS, check_plan
+from solver.solve import build, solve
 from solver.surrogates import creep_loss_j
 from solver.terms.base import CheckContext
-from solver.terms.forces import NODE_ENVELOPE_TOL
+from solver.terms.forces import (
+    MOTOR_ENVELOPE_TOL,
+    NODE_ENVELOPE_TOL,
+    mean_envelope_excess,
+    node_envelope_excess,
+)
 from solver.train import TrainModel
 from tests.conftest import CRH380AL, make_request
 
@@ -85,3 +93,30 @@ def test_the_node_envelope_holds_where_the_mean_speed_envelope_alone_does_not(mo
     # run pays about 1.7 % for the power it may no longer draw at the faster node.
     assert with_nodes.energy_kwh >= without.energy_kwh * (1 - 1e-6)
     assert with_nodes.energy_kwh <= without.energy_kwh * 1.03
+
+
+def test_a_train_over_a_soft_limit_keeps_the_envelope_of_the_speed_it_runs() -> None:
+    """270 km/h at km 3 and 60 km/h from km 4 (soft limits: the hardest braking): the train is
+    far above the restriction when it enters, where braking is power-limited. The envelope rows
+    are those of the speeds the train can run, not of the limit it cannot keep: with the node
+    cuts at its own speeds (as settling places them) the plan brakes within the envelope."""
+    train = TrainModel.from_spec(CRH380AL)
+    request = make_request(
+        limits=[(0.0, 300.0), (4_000.0, 60.0), (6_000.0, 300.0)],
+        gradients=[(0.0, 0.0)],
+        model="conventional",
+    )
+    mesh = build_mesh(
+        request.line, (), train.max_speed_mps, segment_length_m=100.0, start_m=3_000.0
+    )
+    data = ProgramData(
+        mesh,
+        train,
+        Boundary(75.0, 0.0, None, soft_speed_limits=True),
+        node_tangent_mps=np.minimum(mesh.node_limit_mps, 75.0),
+    )
+    sol = solve(build(data))
+    sol = solve(build(replace(data, node_tangent_mps=sol.speed_mps)))
+    assert np.max(sol.speed_mps - mesh.node_limit_mps) * 3.6 > 100.0
+    assert mean_envelope_excess(train, mesh, sol) <= MOTOR_ENVELOPE_TOL
+    assert node_envelope_excess(train, sol) <= NODE_ENVELOPE_TOL
