@@ -676,10 +676,20 @@ def _hardest_braking(
     raised = _raise_limits(mesh, braking)
     soft_on_time = replace(boundary, soft_speed_limits=True)
     try:
-        return _solve(ctx, raised, soft_on_time)
+        data, sol = _solve(ctx, raised, soft_on_time)
+        # Soft limits yield to the running time: a plan on time only by running faster than
+        # the braking lets it (on into the restriction) is none.
+        if np.max(sol.speed_mps - raised.node_limit_mps) <= RAISED_LIMIT_TOL_MPS:
+            return data, sol
     except Infeasible:
-        warnings.append("the hardest braking costs time: the plan is the fastest run left")
-        return _solve(ctx, raised, replace(soft_on_time, running_time_s=None))
+        pass
+    warnings.append("the hardest braking costs time: the plan is the fastest run left")
+    return _solve(ctx, raised, replace(soft_on_time, running_time_s=None))
+
+
+RAISED_LIMIT_TOL_MPS = 0.05
+"""How far (m/s) a plan after the hardest braking may run above the limits raised to that
+braking's speeds (themselves 0.3 m/s above them) and still count as on time within them."""
 
 
 def _raise_limits(mesh: Mesh, braking: Solution) -> Mesh:

@@ -40,9 +40,12 @@ def build_profile(
     start_time_s: float,
     *,
     adhesion_model: bool,
+    node_limit_mps: np.ndarray,
     halts: tuple[int, ...] = (),
 ) -> Profile:
-    """Node and segment profiles; for the conventional model the creep fields are 0."""
+    """Node and segment profiles; for the conventional model the creep fields are 0.
+    `node_limit_mps`: the limits the plan is held to (a hardest braking's program runs under
+    limits raised to its speeds, which no driver is to read as the line's)."""
     v = sol.speed_mps
     v_seg = (v[:-1] + v[1:]) / 2
     wg = train.powered_mass_kg * G
@@ -57,7 +60,7 @@ def build_profile(
         position_m=mesh.nodes_m.tolist(),
         time_s=(start_time_s + sol.node_time_s(mesh.segment_m, halts)).tolist(),
         speed_mps=v.tolist(),
-        speed_limit_mps=mesh.node_limit_mps.tolist(),
+        speed_limit_mps=node_limit_mps.tolist(),
     )
     segments = SegmentProfile(
         start_m=mesh.nodes_m[:-1].tolist(),

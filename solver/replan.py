@@ -28,6 +28,7 @@ from solver.horizon import horizon_of
 from solver.mesh import Mesh
 from solver.planner import GRADE_BELOW_MPS, PlanOutcome, plan, without_windows
 from solver.runstate import RunStart, StandingPlan
+from solver.terms.kinematics import WINDOW_TOL_S
 from solver.train import G, TrainModel
 
 COARSE_SHARE = 1.5
@@ -105,9 +106,15 @@ def replan(
                 # plan to it: the rest is planned whole.
         except ProgramInfeasible:
             pass  # the rest planned whole says how late the train runs, or why it cannot
+    fastest: PlanOutcome | None = None
     if remaining_s > 0:
         try:
-            return answer(plan(request, running_time_s=remaining_s, **common))
+            planned = plan(request, running_time_s=remaining_s, **common)
+            # The hardest braking may cost more time than is left: its plan is the fastest run.
+            on_time_s = remaining_s + max(1e-3 * remaining_s, WINDOW_TOL_S)
+            if planned.response.running_time_s <= on_time_s:
+                return answer(planned)
+            fastest = planned
         except ProgramInfeasible as exc:
             # A train too fast to brake in time whose windows are what leaves no plan (it runs
             # late already) gets the fastest run without them, with the hardest braking.
@@ -115,7 +122,8 @@ def replan(
             timetable = exc.kind in (InfeasibleKind.running_time, InfeasibleKind.timing_window)
             if not (timetable or too_fast):
                 raise
-    fastest = plan(without_windows(request), minimum_time=True, **common)
+    if fastest is None:
+        fastest = plan(without_windows(request), minimum_time=True, **common)
     stops = [_delayed_stop(stop, request, standing) for stop in fastest.response.stops]
     # The minimum is rounded up by the planner, so a run just at it may come out a hair early.
     delay_s = max(fastest.response.running_time_s - remaining_s, 0.0)

@@ -76,6 +76,7 @@ def build_response(
         data.boundary.start_time_s,
         adhesion_model=setup is not None,
         halts=halts,
+        node_limit_mps=check_mesh.node_limit_mps,
     )
     node_time = np.asarray(profile.nodes.time_s)
     horizon = data.boundary.horizon

@@ -427,6 +427,41 @@ def test_a_late_train_too_fast_to_brake_for_a_restriction_gets_the_hardest_braki
     assert failed == ["speed_limit"]
 
 
+def test_a_train_too_fast_for_a_restriction_never_runs_faster_to_keep_time(
+    journey: tuple[PlanRequest, PlanOutcome],
+) -> None:
+    """The 150 km journey at km 118.9 and about 290 km/h, an 80 km/h restriction 1.8 km ahead
+    (to km 125) and wet rail after it: the hardest braking reaches the restriction 100 km/h
+    over, and runs the rest more than a minute later than the timetable. Soft limits would let
+    the running time buy speed back inside the restriction (up to 213 km/h there, on more
+    traction than the motors have): the answer is the fastest run within the braking's own
+    speeds instead, `delayed`, within its motor envelope, showing the line's limits."""
+    request, planned = journey
+    state = _state(planned.response, 118_850.0)
+    assert state.speed_mps * 3.6 > 280.0
+    changed = _changed(request, (125_600.0, 139_100.0, "wet"), (120_600.0, 125_000.0, 80.0))
+    out = _replan_from(planned, changed, state, inline=True)
+    assert out.status.value == "delayed" and out.predicted_delay_s is not None
+    assert out.predicted_delay_s > 60.0
+    assert out.running_time_s == pytest.approx(
+        request.timetable.running_time_s - state.elapsed_s + out.predicted_delay_s, abs=1.0
+    )
+    failed = [c.name for c in out.checks if c.enforced and not c.passed]
+    assert failed == ["speed_limit"]
+    warning = next(w for w in out.warnings if "cannot brake in time for the 80 km/h" in w)
+    braking_over_kmh = float(warning.split("up to ")[1].split(" km/h")[0])
+    nodes = out.profile.nodes
+    x = np.asarray(nodes.position_m)
+    v_kmh = 3.6 * np.asarray(nodes.speed_mps)
+    limit_kmh = 3.6 * np.asarray(nodes.speed_limit_mps)
+    inside = (x >= 120_600.0) & (x <= 125_000.0)
+    assert np.all(limit_kmh[inside] == pytest.approx(80.0))
+    # Over the limits by what the braking cannot shed (its limits are raised 0.3 m/s above its
+    # speeds), never more; inside the restriction the speed only falls.
+    assert np.max(v_kmh - limit_kmh) <= braking_over_kmh + 3.6 * 0.3 + 0.2
+    assert np.all(np.diff(v_kmh[inside]) <= 1e-6)
+
+
 def test_horizon_reaching_the_approach_to_the_terminus_plans_the_whole_rest(
     standing: tuple[PlanRequest, PlanOutcome], graded: PlanResponse
 ) -> None:
