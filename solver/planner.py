@@ -803,6 +803,12 @@ def plan(
             "cannot brake in time to be under it there: the plan brakes to the limit as soon "
             "as the train can"
         )
+    asked_s = boundary.running_time_s
+    if asked_s is not None and asked_s - sol.total_time_s > max(1e-3 * asked_s, WINDOW_TOL_S):
+        warnings.append(
+            f"the plan arrives {asked_s - sol.total_time_s:.0f} s before the timetable: the run "
+            "cannot use all the time left (more of it would save no energy)"
+        )
     saved = 0
     if ctx.learned:
         saved = max(max(w.solves for w in ctx.learned.values()) - ctx.clock.solves, 0)

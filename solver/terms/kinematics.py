@@ -65,6 +65,10 @@ class Kinematics(Term):
 
 WINDOW_TOL_S = 1.0
 """How far (s) a returned time may sit outside its window or short of its dwell."""
+SLACK_TIME_PRICE_J_PER_S = 1e3
+"""A running time priced below this (J/s, its dual) is slack: the run cannot use all of it (a
+train close to the end with time to spare, whose every second more costs auxiliary energy)
+and arrives early by its optimum; a binding one is priced at MJ/s."""
 WINDOW_TANGENT_FLOOR_MPS = 0.5
 """Least speed at which the earliest-time rows place their tangent (a stop's node is at rest)."""
 
@@ -194,12 +198,16 @@ class RunningTime(Term):
             )
         if t is not None:
             arrival = float(times[-1])
+            price = sol.time_price_j_per_s
+            slack = price is not None and price < SLACK_TIME_PRICE_J_PER_S
             out.append(
                 check(
                     "arrival_time",
-                    abs(arrival - t),
+                    max(arrival - t, 0.0) if slack else abs(arrival - t),
                     max(1e-3 * t, WINDOW_TOL_S),
-                    f"|Σ 2D/(v_i-1 + v_i) + Σ dwell − T| (s); arrival {arrival:.2f} s",
+                    f"|Σ 2D/(v_i-1 + v_i) + Σ dwell − T| (s), only the lateness where the "
+                    f"running time is slack (priced below {SLACK_TIME_PRICE_J_PER_S:g} J/s); "
+                    f"arrival {arrival:.2f} s",
                 )
             )
         if data.halts:

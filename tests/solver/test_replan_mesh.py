@@ -73,6 +73,12 @@ def _changed(
     return PlanRequest.model_validate_json(json.dumps(data))
 
 
+def _running_time(request: PlanRequest, running_time_s: float) -> PlanRequest:
+    data = request.model_dump(mode="json")
+    data["timetable"]["running_time_s"] = running_time_s
+    return PlanRequest.model_validate(data)
+
+
 @pytest.fixture(scope="module")
 def standing() -> tuple[PlanRequest, PlanOutcome]:
     request = _request("line_100km_dry.json")
@@ -460,6 +466,30 @@ def test_a_train_too_fast_for_a_restriction_never_runs_faster_to_keep_time(
     # speeds), never more; inside the restriction the speed only falls.
     assert np.max(v_kmh - limit_kmh) <= braking_over_kmh + 3.6 * 0.3 + 0.2
     assert np.all(np.diff(v_kmh[inside]) <= 1e-6)
+
+
+def test_more_time_than_the_run_can_use_arrives_early_and_says_so(
+    regional: tuple[PlanRequest, PlanOutcome],
+) -> None:
+    """The regional journey at km 53.4 and about 128 km/h, 6.6 km from its end, given 112 s
+    more: braking to the limit ahead, coasting and braking to the stop takes 14 s less than is
+    left, and every second more would cost auxiliary energy. The plan arrives early, its
+    running time priced at nothing, and says so; held to the time it takes, it costs the same."""
+    request, planned = regional
+    state = _state(planned.response, 53_400.0)
+    changed = _changed(request, (59_000.0, 60_000.0, "very_low_adhesion"))
+    longer = _running_time(changed, changed.timetable.running_time_s + 112.0)
+    out = _replan_from(planned, longer, state, inline=True)
+    assert out.checks_passed and out.status.value == "optimal"
+    left_s = longer.timetable.running_time_s - state.elapsed_s
+    early_s = left_s - out.running_time_s
+    assert early_s > 5.0
+    assert out.time_price_kwh_per_s is not None and abs(out.time_price_kwh_per_s) < 1e-6
+    assert any(f"arrives {early_s:.0f} s before the timetable" in w for w in out.warnings)
+    held = _running_time(changed, longer.timetable.running_time_s - early_s)
+    exact = _replan_from(planned, held, state, inline=True)
+    assert exact.checks_passed and not any("before the timetable" in w for w in exact.warnings)
+    assert exact.energy_kwh == pytest.approx(out.energy_kwh, abs=0.01)
 
 
 def test_horizon_reaching_the_approach_to_the_terminus_plans_the_whole_rest(
