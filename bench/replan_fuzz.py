@@ -1,10 +1,12 @@
 """Random re-plans of the bundled examples: each one a plan that passes its enforced checks, or a
 reason why none exists.
 
-Each case takes one of the examples planned dry, the train at a random node of that plan, a
-wet, low or very low adhesion span from near the train, sometimes a temporary restriction
-ahead (60–200 km/h) and a train running late (up to 150 s), and re-plans it graded, uniform or
-with a 20 or 40 km horizon, by plan id or inline. It prints every case whose plan fails an
+Each case takes one of the examples planned dry, the train at a random node of that plan (on
+the journeys sometimes standing at a stop, part of its dwell served), a wet, low or very low
+adhesion span from near the train, sometimes a temporary restriction ahead (60–200 km/h), a
+train running late (up to 150 s), a running time changed by −60 to +120 s, or a stop's or
+timing point's window moved by up to a minute, and re-plans it graded, uniform or with a 20 or
+40 km horizon, by plan id or inline. It prints every case whose plan fails an
 enforced check or whose solve raises anything but `ProgramInfeasible`, the infeasible ones with
 their reasons, and the plans of a train too fast to brake for a limit (over it, with the
 warning the service answers with), then the counts.
@@ -31,6 +33,14 @@ from solver.runstate import StandingPlan
 
 NAMES = ("line_100km_dry.json", "journey_150km.json", "journey_regional_60km.json")
 CONDITIONS = ("wet", "low_adhesion", "very_low_adhesion")
+WINDOW_KEYS = (
+    "earliest_arrival_s",
+    "latest_arrival_s",
+    "earliest_departure_s",
+    "earliest_s",
+    "latest_s",
+)
+"""The windows of stops and timing points a case may move."""
 OPTIONS: tuple[dict[str, float | str], ...] = (
     {},
     {"replan_mesh": "uniform"},
@@ -57,9 +67,19 @@ def case(
     name = rng.choice(NAMES)
     dry, planned = plans[name]
     length_m = dry.line.length_m
-    state = RunState(
-        **state_at(planned.response.model_dump(mode="json"), rng.uniform(500, length_m - 3_000))
-    )
+    stops = planned.response.stops
+    if stops and rng.random() < 0.2:
+        stop = rng.choice(stops)
+        served = rng.uniform(0, stop.departure_s - stop.arrival_s)
+        state = RunState(
+            position_m=stop.position_m,
+            speed_mps=0.0,
+            elapsed_s=stop.arrival_s + served,
+            dwell_left_s=stop.departure_s - stop.arrival_s - served,
+        )
+    else:
+        at_m = rng.uniform(500, length_m - 3_000)
+        state = RunState(**state_at(planned.response.model_dump(mode="json"), at_m))
     start_m = min(state.position_m + rng.choice([0.0, rng.uniform(0, 10_000)]), length_m - 1_000)
     condition = rng.choice(CONDITIONS)
     data = dry.model_dump(mode="json")
@@ -71,6 +91,8 @@ def case(
         }
     ]
     what = f"{name}, km {state.position_m / 1e3:.2f} at {state.speed_mps * 3.6:.0f} km/h, "
+    if state.dwell_left_s:
+        what += f"{state.dwell_left_s:.0f} s of dwell left, "
     what += f"{condition} km {start_m / 1e3:.1f}–{data['rail_conditions'][0]['end_m'] / 1e3:.1f}"
     at_m = state.position_m + rng.uniform(1_500, 30_000)
     if rng.random() < 0.4 and at_m < length_m - 2_000:
@@ -82,6 +104,22 @@ def case(
         late = rng.uniform(0, 150)
         state = state.model_copy(update={"elapsed_s": state.elapsed_s + late})
         what += f", {late:.0f} s late"
+    tt = data["timetable"]
+    if rng.random() < 0.2:
+        change = rng.uniform(-60, 120)
+        tt["running_time_s"] += change
+        what += f", running time {change:+.0f} s"
+    windows = [
+        (w, key)
+        for w in (*tt.get("stops", []), *tt.get("timing_points", []))
+        for key in WINDOW_KEYS
+        if w.get(key) is not None
+    ]
+    if windows and rng.random() < 0.2:
+        window, key = rng.choice(windows)
+        shift = rng.uniform(-60, 60)
+        window[key] += shift
+        what += f", {window['name']} {key} {shift:+.0f} s"
     options = dict(rng.choice(OPTIONS))
     inline = rng.random() < 0.25
     what += f", {options or 'graded'}{', inline' if inline else ''}"
