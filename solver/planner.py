@@ -342,6 +342,15 @@ def _settle(ctx: PlanContext, data: ProgramData, sol: Solution) -> tuple[Program
             continue
         except Infeasible:
             pass
+        if "window_tangent_mps" in update:
+            # No run this close to the plan meets the earliest times it misses (a train too
+            # fast, on low adhesion, to be later there): hold them as late as it can be there
+            # instead, and say so (`_early_warnings`).
+            try:
+                data, sol = _latest_reachable(ctx, trial, sol)
+                continue
+            except Infeasible:
+                pass
         if data.node_tangent_mps is None and "node_tangent_mps" in update:
             # A plan that exceeds its envelope at a node speed is no plan.
             data, sol = ctx.run(_floored(trial))
@@ -350,6 +359,73 @@ def _settle(ctx: PlanContext, data: ProgramData, sol: Solution) -> tuple[Program
         else:
             bind = False  # the node cuts may still bring u to √b: try them first
     return data, sol
+
+
+EARLIEST_HALVINGS = 3
+"""Steps of the search for the latest a run reaches the earliest times a plan misses."""
+
+
+def _latest_reachable(
+    ctx: PlanContext, data: ProgramData, sol: Solution
+) -> tuple[ProgramData, Solution]:
+    """The program with the earliest times that `sol` misses by its node speeds moved to about
+    the latest a run near it still reaches them: at first to when `sol` does (which it meets),
+    then `EARLIEST_HALVINGS` times a share of the way from when the last plan reaches them to
+    the times asked (a half, then half again towards the share that failed or worked), held
+    by that plan's speeds. Raises `Infeasible` if even the first has no plan."""
+    asked = data
+    data, sol = ctx.run(_earliest_at(asked, sol, 0.0))
+    reached, lost = 0.0, 1.0
+    for _ in range(EARLIEST_HALVINGS):
+        share = 0.5 * (reached + lost)
+        trial = replace(_earliest_at(asked, sol, share), window_tangent_mps=sol.speed_mps)
+        try:
+            data, sol = ctx.run(trial)
+            reached = share
+        except Infeasible:
+            lost = share
+    return data, sol
+
+
+def _earliest_at(data: ProgramData, sol: Solution, share: float) -> ProgramData:
+    """The program with each earliest time (stop arrival, timing point) that `sol` reaches
+    early by its node speeds moved to when it does, plus `share` of the gap to the time asked."""
+    times = sol.node_time_s(data.mesh.segment_m, tuple(h.node for h in data.halts))
+
+    def moved(node: int, at_s: float | None) -> float | None:
+        if at_s is None or times[node] >= at_s:
+            return at_s
+        return float(times[node] + share * (at_s - times[node]))
+
+    return replace(
+        data,
+        halts=tuple(
+            replace(h, earliest_arrival_s=moved(h.node, h.earliest_arrival_s)) for h in data.halts
+        ),
+        windows=tuple(replace(w, earliest_s=moved(w.node, w.earliest_s)) for w in data.windows),
+    )
+
+
+def _early_warnings(
+    request: PlanRequest, data: ProgramData, sol: Solution, start_s: float
+) -> list[str]:
+    """A warning for each stop or timing point the plan reaches before its earliest time."""
+    mesh = data.mesh
+    times = start_s + sol.node_time_s(mesh.segment_m, tuple(h.node for h in data.halts))
+    tt = request.timetable
+    points = [(s.name, s.position_m, s.earliest_arrival_s) for s in tt.stops]
+    points += [(p.name, p.position_m, p.earliest_s) for p in tt.timing_points]
+    out = []
+    for name, position_m, earliest_s in points:
+        if earliest_s is None or not mesh.nodes_m[0] < position_m <= mesh.nodes_m[-1]:
+            continue
+        early = earliest_s - float(times[mesh.node_at(position_m)])
+        if early > WINDOW_TOL_S:
+            out.append(
+                f"the plan reaches {name!r} {early:.1f} s before its earliest time "
+                f"{earliest_s:g} s: the train is too fast to be later there"
+            )
+    return out
 
 
 END_SPEED_TOL_MPS = 0.2
@@ -803,6 +879,7 @@ def plan(
             "cannot brake in time to be under it there: the plan brakes to the limit as soon "
             "as the train can"
         )
+    warnings += _early_warnings(request, data, sol, start.elapsed_s)
     asked_s = boundary.running_time_s
     if asked_s is not None and asked_s - sol.total_time_s > max(1e-3 * asked_s, WINDOW_TOL_S):
         warnings.append(

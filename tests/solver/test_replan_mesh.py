@@ -492,6 +492,42 @@ def test_more_time_than_the_run_can_use_arrives_early_and_says_so(
     assert exact.energy_kwh == pytest.approx(out.energy_kwh, abs=0.01)
 
 
+def test_a_train_fast_before_a_timing_point_brakes_on_low_adhesion_to_be_late_enough(
+    regional: tuple[PlanRequest, PlanOutcome],
+) -> None:
+    """The regional journey at km 19.3 and 122 km/h, 700 m before the Fenwick loop (earliest
+    700 s, 24 s ahead), on very low adhesion from there: it has to brake at about what the
+    rail allows to pass no earlier. Holding the earliest time by the node speeds at the first
+    plan's speeds, which pass 3.5 s early, has no plan; held at the times the plans on the way
+    reach, it is met within the window's tolerance, braking to it. An earliest time of 710 s
+    no braking reaches: the plan passes about as late as the first could, and says so."""
+    request, planned = regional
+    state = _state(planned.response, 19_300.0)
+    assert state.speed_mps * 3.6 > 115.0
+    changed = _changed(
+        request, (19_300.0, 26_600.0, "very_low_adhesion"), (40_900.0, 44_600.0, 80.0)
+    )
+    out = _replan_from(planned, _running_time(changed, 2_098.0), state, replan_mesh="uniform")
+    assert out.checks_passed
+    loop = next(p for p in out.timing_points if p.name == "Fenwick loop")
+    assert loop.earliest_s == 700.0 and loop.time_s >= loop.earliest_s - 1.0
+    seg = out.profile.segments
+    before = np.asarray(seg.end_m) <= loop.position_m
+    braking = np.asarray(seg.adhesion_force_n) + np.asarray(seg.mechanical_brake_force_n)
+    assert braking[before].min() < -0.5 * np.asarray(seg.adhesion_limit_n)[before].min()
+
+    data = changed.model_dump(mode="json")
+    data["timetable"]["timing_points"][0]["earliest_s"] = 710.0
+    later = _replan_from(planned, PlanRequest.model_validate(data), state, replan_mesh="uniform")
+    assert later.checks_passed
+    passed = next(p for p in later.timing_points if p.name == "Fenwick loop").time_s
+    assert loop.time_s - 1.5 <= passed < 709.0
+    assert any(
+        f"reaches 'Fenwick loop' {710.0 - passed:.1f} s before its earliest time 710" in w
+        for w in later.warnings
+    )
+
+
 def test_horizon_reaching_the_approach_to_the_terminus_plans_the_whole_rest(
     standing: tuple[PlanRequest, PlanOutcome], graded: PlanResponse
 ) -> None:
