@@ -642,12 +642,32 @@ def _diagnose(ctx: PlanContext, mesh: Mesh, boundary: Boundary) -> ProgramInfeas
             InfeasibleKind.timing_window,
             field="timetable.timing_points",
         )
-    ahead = "a lower speed limit or a stop ahead" if halts else "a lower speed limit ahead"
     return ProgramInfeasible(
         f"the train cannot brake from its start speed {boundary.start_speed_mps * 3.6:.1f} km/h "
-        f"to {ahead}: no running time is long enough",
+        f"{_braking_ahead(mesh, boundary.start_speed_mps, halts)}: no running time is long enough",
         InfeasibleKind.start_speed,
     )
+
+
+def _braking_ahead(mesh: Mesh, start_mps: float, halts: tuple[Halt, ...]) -> str:
+    """What a train too fast to brake in time has ahead: the first stop, and the first limit
+    below its speed before that stop (the run restarts from rest there)."""
+    x0 = mesh.nodes_m[0]
+    stop = min(halts, key=lambda h: h.node) if halts else None
+    end = stop.node if stop is not None else mesh.n
+    lower = np.flatnonzero(mesh.node_limit_mps[1 : end + 1] < start_mps - 1e-6)
+    parts = []
+    if len(lower):
+        j = int(lower[0]) + 1
+        parts.append(
+            f"for the {3.6 * mesh.node_limit_mps[j]:.0f} km/h limit "
+            f"{(mesh.nodes_m[j] - x0) / 1e3:.1f} km ahead"
+        )
+    if stop is not None:
+        parts.append(
+            f"to stop at {stop.name!r} {(mesh.nodes_m[stop.node] - x0) / 1e3:.1f} km ahead"
+        )
+    return " or ".join(parts) or "in time for the line ahead"
 
 
 def _runs(ctx: PlanContext, data: ProgramData) -> bool:

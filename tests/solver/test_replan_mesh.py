@@ -387,7 +387,7 @@ def test_a_train_too_fast_to_stop_at_the_next_station_is_told_so(
     request, planned = journey
     state = _state(planned.response, 97_319.0)
     wet = _wet(request, state.position_m, 128_448.0)
-    with pytest.raises(ProgramInfeasible, match="a lower speed limit or a stop ahead") as exc:
+    with pytest.raises(ProgramInfeasible, match=r"to stop at 'Norbridge' 1\.7 km ahead") as exc:
         _replan_from(planned, wet, state)
     assert exc.value.kind is InfeasibleKind.start_speed
 
