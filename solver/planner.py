@@ -761,7 +761,8 @@ def _hardest_braking(
     """A train too fast for a limit ahead: the hardest braking, then an ordinary plan.
 
     Soft limits (excess at a dominant cost) find how slow the braking can get; the plan then
-    runs under limits raised to what that braking reaches, on time if it still can.
+    runs under limits raised to what that braking reaches, on time if it can within them, else
+    as the fastest run within them.
     """
     soft = replace(boundary, running_time_s=None, soft_speed_limits=True)
     scratch = replace(ctx, clock=Clock(ctx.clock.time_limit_s, ctx.clock.deadline))
