@@ -54,7 +54,8 @@ def replan(
     window ahead can no longer be met, the answer is the fastest run without the windows,
     `status: delayed`, with `predicted_delay_s` at the line end and per stop. A train too fast
     to brake for a limit ahead gets the hardest braking the train allows and a warning (and,
-    where its windows then leave no plan, the fastest run without them, `status: delayed`).
+    where that braking costs more time than is left, the fastest run after it, or where its
+    windows then leave no plan, the fastest run without them: `status: delayed` either way).
     `options.replan_mesh` graded (the default) meshes finely only where the speed turns
     (`solver.grading`); the response lists the coarse stretches. `options.horizon_m` plans only
     that far (`solver.horizon`), the time beyond priced at the reference plan's dual; a horizon
